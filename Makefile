@@ -1,0 +1,30 @@
+# pisph: the README's two commands are `make run` and `make test`.
+VENV    ?= .venv
+PY      := $(VENV)/bin/python
+NP      ?= 2
+# Open MPI refuses root without these (CI runs as root); oversubscribe allows more ranks than cores.
+export OMPI_ALLOW_RUN_AS_ROOT=1
+export OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
+export OMPI_MCA_rmaps_base_oversubscribe=1
+export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache
+MPIRUN  ?= mpirun --oversubscribe -n
+
+.PHONY: setup run test lint bench clean
+
+setup:
+	@tools/setup.sh
+
+run: setup
+	$(PY) -m pisph.cli run cases/dam_break_2d.toml --overwrite
+
+lint: setup
+	$(VENV)/bin/ruff check .
+
+test: setup lint
+	$(PY) -m pytest -q tests
+
+bench: setup
+	$(PY) benchmarks/throughput.py
+
+clean:
+	rm -rf runs .numba_cache .pytest_cache

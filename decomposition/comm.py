@@ -1,0 +1,35 @@
+"""mpi4py wrapper with a serial fallback: the only place that imports mpi4py."""
+
+from __future__ import annotations
+
+import os
+
+
+class SerialComm:
+    rank = 0
+    size = 1
+
+    def allreduce(self, value, op="sum"):
+        return value
+
+    def exscan(self, value):
+        return 0
+
+    def barrier(self):
+        pass
+
+    def bcast(self, value, root=0):
+        return value
+
+
+def world():
+    """COMM_WORLD when launched by mpirun with more than one rank, else a SerialComm."""
+    launched = any(k in os.environ for k in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_RANK"))
+    if not launched:
+        return SerialComm(), None
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    if comm.size == 1:
+        return SerialComm(), None
+    return comm, comm

@@ -1,0 +1,102 @@
+"""The domain interface, serial implementation: periodic images as ghosts.
+
+Ghosts are rebuilt with the neighbour list (``setup``) and refreshed in between (``refresh``): a ghost
+is a copy of owned particle ``src[g]`` shifted by ``shift[g]``. Owned particles are wrapped into the
+periodic box only at ``setup``, so ghost identities stay valid between rebuilds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .comm import SerialComm
+
+
+class DomainError(RuntimeError):
+    pass
+
+
+class Domain:
+    def __init__(self, lo, hi, periodic, halo: float, comm=None):
+        self.lo = np.asarray(lo, float)
+        self.hi = np.asarray(hi, float)
+        self.periodic = np.asarray(periodic, bool)
+        self.halo = float(halo)
+        self.comm = comm or SerialComm()
+        self.mpi_comm = None
+        self.rank, self.size = self.comm.rank, self.comm.size
+        self.src = np.empty(0, np.int64)
+        self.shift = np.empty((0, self.lo.size))
+        if np.any(self.periodic & (self.hi - self.lo < 2 * self.halo)):
+            raise DomainError(f"periodic length {self.hi - self.lo} is shorter than twice the halo "
+                              f"{halo:.4g}")
+
+    # -- reductions ---------------------------------------------------------------------------
+    def allreduce(self, value, op="sum"):
+        return self.comm.allreduce(value, op)
+
+    def exscan(self, value: int) -> int:
+        return self.comm.exscan(value)
+
+    # -- ghosts -------------------------------------------------------------------------------
+    def wrap(self, x: np.ndarray) -> None:
+        L = self.hi - self.lo
+        for ax in np.flatnonzero(self.periodic):
+            x[:, ax] = self.lo[ax] + np.mod(x[:, ax] - self.lo[ax], L[ax])
+
+    def setup(self, state) -> None:
+        """Wrap owned particles and rebuild periodic ghosts; every field of the ghosts is filled."""
+        n = state.n_owned
+        x = state.x[:n]
+        self.wrap(x)
+        dim = x.shape[1]
+        src = np.arange(n)
+        shift = np.zeros((n, dim))
+        L = self.hi - self.lo
+        for ax in np.flatnonzero(self.periodic):
+            pos = x[src, ax] + shift[:, ax]
+            lo_side = np.flatnonzero(pos < self.lo[ax] + self.halo)
+            hi_side = np.flatnonzero(pos >= self.hi[ax] - self.halo)
+            add_src = np.concatenate([src[lo_side], src[hi_side]])
+            add_shift = np.concatenate([shift[lo_side], shift[hi_side]])
+            add_shift[: lo_side.size, ax] += L[ax]
+            add_shift[lo_side.size:, ax] -= L[ax]
+            src = np.concatenate([src, add_src])
+            shift = np.concatenate([shift, add_shift])
+        self.src = src[n:]
+        self.shift = shift[n:]
+        state.resize(n + self.src.size)
+        self.refresh(state, state.arrays().keys())
+
+    def refresh(self, state, names) -> None:
+        n = state.n_owned
+        for name in names:
+            a = getattr(state, name)
+            a[n:] = a[self.src]
+            if name == "x":
+                a[n:] += self.shift
+
+    def refresh_array(self, a: np.ndarray, n_owned: int) -> None:
+        a[n_owned:] = a[self.src]
+
+    @property
+    def n_ghost(self) -> int:
+        return self.src.size
+
+    def outside(self, x_owned: np.ndarray, margin: float) -> np.ndarray:
+        """Indices of owned particles outside the domain (non-periodic axes) by more than ``margin``."""
+        bad = np.zeros(x_owned.shape[0], bool)
+        for ax in np.flatnonzero(~self.periodic):
+            bad |= (x_owned[:, ax] < self.lo[ax] - margin) | (x_owned[:, ax] > self.hi[ax] + margin)
+        bad |= ~np.all(np.isfinite(x_owned), axis=1)
+        return np.flatnonzero(bad)
+
+
+def make_domain(lo, hi, periodic, halo: float) -> Domain:
+    from .comm import world
+
+    comm, _ = world()
+    if comm.size > 1:
+        raise DomainError("multi-rank runs need the MPI domain decomposition, which is not built yet; "
+                          "run with one rank")
+    return Domain(lo, hi, periodic, halo, comm)

@@ -1,0 +1,102 @@
+"""Command line: ``pisph run | check``.
+
+Exit codes: 0 success, 2 bad input (case file, run directory), 3 the run stopped on a guard.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from . import kinds
+from .case import CaseError, load_case
+
+BYTES_PER_PARTICLE = {2: 700, 3: 1600}  # fields + CSR neighbours + PPE rows, measured order of magnitude
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="pisph", description="Incompressible SPH with sediment erosion. "
+                                "PETSc options for the pressure solver go through as -ppe_<option> <value>.")
+    sub = p.add_subparsers(dest="command", required=True)
+    for name, hlp in (("run", "run a case"), ("check", "validate a case and print a summary")):
+        s = sub.add_parser(name, help=hlp)
+        s.add_argument("case", help="TOML case file")
+        s.add_argument("--quick", action="store_true", help="apply the case's [quick] overrides (coarse)")
+        s.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                       help="override a case key (repeatable)")
+        if name == "run":
+            s.add_argument("--overwrite", action="store_true", help="replace pisph's outputs in output.dir")
+            s.add_argument("--restart", metavar="latest|CHECKPOINT", help="continue from a checkpoint")
+            s.add_argument("--max-steps", type=int, default=None)
+            s.add_argument("--quiet", action="store_true")
+            s.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    return p
+
+
+def summary(case) -> str:
+    from .geometry import build_scene
+    from .timestep import next_dt
+
+    scene = build_scene(case)
+    st = scene.state
+    lines = [f"case {case.name} ({case.path}): {case.dim}D {case.geometry.type}",
+             f"  dx = {case.discretisation.dx:g} m, h = {case.h:g} m ({case.discretisation.h_factor:g} dx)"]
+    for k, name in kinds.NAMES.items():
+        c = int((st.kind == k).sum())
+        if c:
+            lines.append(f"  {name:10s} {c:10d}")
+    lines.append(f"  {'total':10s} {st.n:10d}")
+    mem = st.n * BYTES_PER_PARTICLE[case.dim] / 2**20
+    lines.append(f"  estimated memory {mem:.1f} MiB")
+    import numpy as np
+
+    vel = max(case.time.velocity_scale, float(np.abs(st.u).max(initial=0)))
+    acc = float(np.linalg.norm(np.asarray(case.physics.gravity) + np.asarray(case.physics.body_force)))
+    dt = next_dt(case.time, case.discretisation.dx, case.h, vel, case.physics.nu, acc, 0.0)
+    lines.append(f"  estimated dt {dt:.3e} s (start), about {case.time.t_end / dt:.0f} steps to "
+                 f"t_end = {case.time.t_end:g} s (more once the flow speeds up)")
+    lines.append(f"  PPE source {case.scheme.ppe_source}, free surface {case.scheme.free_surface} "
+                 f"< {case.scheme.free_surface_threshold:g}, turbulence {case.physics.turbulence}")
+    lines.append(f"  output every {case.output.every:g} s to {case.output.dir}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    from .linalg import split_petsc_args
+
+    argv, petsc_opts = split_petsc_args(argv)
+    args = _parser().parse_args(argv)
+    try:
+        case = load_case(args.case, quick=args.quick, overrides=args.set)
+    except CaseError as e:
+        print(f"pisph: error: {e}", file=sys.stderr)
+        return 2
+    if args.command == "check":
+        print(summary(case))
+        return 0
+    from .io.checkpoint import CheckpointError
+    from .io.rundir import RunDirError
+    from .runner import RunFailed, Simulation
+
+    try:
+        sim = Simulation(case, overwrite=args.overwrite, restart=args.restart, petsc_options=petsc_opts,
+                         quiet=args.quiet, log_level=args.log_level)
+    except (RunDirError, CheckpointError) as e:
+        print(f"pisph: error: {e}", file=sys.stderr)
+        return 2
+    try:
+        res = sim.run(max_steps=args.max_steps)
+    except RunFailed as e:
+        print(f"pisph: run failed: {e}", file=sys.stderr)
+        return 3
+    if not args.quiet:
+        print(f"\npisph: done, {res.steps} steps in {res.wall_s:.1f} s. Output in {res.run_dir}/:\n"
+              f"  particles.xdmf   open in ParaView (File > Open, choose 'Xdmf3ReaderS'), then Apply\n"
+              f"  snapshots/*.h5   one HDF5 file per output time (h5py, h5dump)\n"
+              f"  run.log          the run log; case.toml the resolved case; checkpoints/ for --restart")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

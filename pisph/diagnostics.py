@@ -1,0 +1,38 @@
+"""Blow-up guards and conserved-quantity diagnostics."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class SimulationError(RuntimeError):
+    """A run that cannot continue: the message says what, where and when."""
+
+
+def _ids(st, idx, limit=8) -> str:
+    g = st.gid[idx[:limit]]
+    more = f" (+{idx.size - limit} more)" if idx.size > limit else ""
+    return ", ".join(str(int(v)) for v in g) + more
+
+
+def check_finite(st, rows: np.ndarray) -> None:
+    for name in ("x", "u", "p"):
+        a = getattr(st, name)[rows]
+        bad = ~np.isfinite(a) if a.ndim == 1 else ~np.all(np.isfinite(a), axis=1)
+        if np.any(bad):
+            idx = rows[np.flatnonzero(bad)]
+            raise SimulationError(f"non-finite {name} at step {st.step}, t = {st.t:.6g} s, "
+                                  f"particle ids {_ids(st, idx)}")
+
+
+def check_inside(st, domain, margin: float) -> None:
+    idx = domain.outside(st.x[: st.n_owned], margin)
+    if idx.size:
+        x = st.x[idx[0]]
+        raise SimulationError(f"{idx.size} particle(s) left the domain at step {st.step}, t = {st.t:.6g} s: "
+                              f"ids {_ids(st, idx)}; first at x = {np.array2string(x, precision=4)}, "
+                              f"domain {domain.lo} .. {domain.hi}")
+
+
+def kinetic_energy(st, rows) -> float:
+    return float(0.5 * np.sum(st.mass[rows] * np.sum(st.u[rows] ** 2, axis=1)))

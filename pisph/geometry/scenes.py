@@ -1,0 +1,128 @@
+"""Scene builders: the initial particles of each geometry type of the case file."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import kinds
+from ..state import ParticleState, new_state
+from .lattice import CLOSED, OPEN_HI, PERIODIC, box_walls, grid
+
+
+@dataclass
+class Scene:
+    state: ParticleState
+    lo: np.ndarray  # domain box (walls and dummies included)
+    hi: np.ndarray
+    periodic: tuple
+    info: dict = field(default_factory=dict)  # what verification needs: water depth, column size, ...
+
+
+def _assemble(dim, dx, rho0, fluid_x, walls, fluid_u=None, fluid_p=None) -> ParticleState:
+    nf = fluid_x.shape[0]
+    x = np.concatenate([fluid_x, walls.x]) if walls is not None else fluid_x
+    kind = np.concatenate([np.full(nf, kinds.FLUID, np.int8), walls.kind]) if walls is not None else \
+        np.full(nf, kinds.FLUID, np.int8)
+    n = x.shape[0]
+    normal = np.zeros((n, dim))
+    parent = np.full(n, -1, np.int64)
+    if walls is not None:
+        normal[nf:] = walls.normal
+        parent[nf:] = np.where(walls.parent >= 0, walls.parent + nf, -1)
+    u = np.zeros((n, dim))
+    p = np.zeros(n)
+    if fluid_u is not None:
+        u[:nf] = fluid_u
+    if fluid_p is not None:
+        p[:nf] = fluid_p
+    mass = np.full(n, rho0 * dx**dim)
+    return new_state(dim, x, kind, mass, np.full(n, rho0), normal=normal, parent_gid=parent, u=u, p=p)
+
+
+def _hydrostatic(z, top, rho0, g):
+    return rho0 * abs(g) * np.maximum(top - z, 0.0)
+
+
+def tank(case) -> Scene:
+    """Hydrostatic tank: water at rest, walls at the bottom and sides, open top."""
+    dim, dx, g = case.dim, case.discretisation.dx, case.physics.gravity[-1]
+    gp = case.geometry.params
+    lengths = [gp["length"]] + ([gp["width"]] if dim == 3 else [])
+    height = gp.get("height") or 1.2 * gp["water_depth"]
+    height = dx * math.ceil(height / dx - 1e-9)
+    walls = box_walls(lengths + [height], dx, case.discretisation.wall_layers,
+                      [CLOSED] * (dim - 1) + [OPEN_HI])
+    nz = int(round(gp["water_depth"] / dx))
+    counts = [int(round(L / dx)) - 1 for L in lengths] + [nz]
+    fx = grid(counts, dx, [dx] * dim)
+    top = nz * dx
+    rho0 = case.physics.rho0
+    st = _assemble(dim, dx, rho0, fx, walls, fluid_p=_hydrostatic(fx[:, -1], top, rho0, g))
+    return Scene(st, walls.x.min(axis=0), walls.x.max(axis=0), (False,) * dim,
+                 {"water_depth": top, "free_surface_z": top})
+
+
+def dam_break(case) -> Scene:
+    """Dam break: a column column_width x column_height at the left wall of an open-top tank."""
+    dim, dx, g = case.dim, case.discretisation.dx, case.physics.gravity[-1]
+    gp = case.geometry.params
+    lengths = [gp["tank_length"]] + ([gp["tank_width"]] if dim == 3 else [])
+    height = dx * math.ceil(gp["tank_height"] / dx - 1e-9)
+    walls = box_walls(lengths + [height], dx, case.discretisation.wall_layers,
+                      [CLOSED] * (dim - 1) + [OPEN_HI])
+    nx = int(round(gp["column_width"] / dx))
+    nz = int(round(gp["column_height"] / dx))
+    counts = [nx] + ([int(round(gp["tank_width"] / dx)) - 1] if dim == 3 else []) + [nz]
+    fx = grid(counts, dx, [dx] * dim)
+    rho0 = case.physics.rho0
+    st = _assemble(dim, dx, rho0, fx, walls, fluid_p=_hydrostatic(fx[:, -1], nz * dx, rho0, g))
+    return Scene(st, walls.x.min(axis=0), walls.x.max(axis=0), (False,) * dim,
+                 {"column_width": nx * dx, "column_height": nz * dx, "tank_length": walls.x[:, 0].max()})
+
+
+def channel(case) -> Scene:
+    """Plane channel between walls at z = 0 and z = height, periodic along x (and y in 3D)."""
+    dim, dx = case.dim, case.discretisation.dx
+    gp = case.geometry.params
+    lengths = [gp["length"]] + ([gp["width"]] if dim == 3 else [])
+    height = gp["height"]
+    walls = box_walls(lengths + [height], dx, case.discretisation.wall_layers,
+                      [PERIODIC] * (dim - 1) + [CLOSED])
+    counts = [int(round(L / dx)) for L in lengths] + [int(round(height / dx)) - 1]
+    fx = grid(counts, dx, [0.5 * dx] * (dim - 1) + [dx])
+    st = _assemble(dim, dx, case.physics.rho0, fx, walls)
+    lo = np.zeros(dim)
+    hi = np.array(lengths + [0.0])
+    lo[-1], hi[-1] = walls.x[:, -1].min(), walls.x[:, -1].max()
+    return Scene(st, lo, hi, (True,) * (dim - 1) + (False,), {"height": height})
+
+
+def periodic_box(case) -> Scene:
+    """Fully periodic square/cube [0, L)^d; Taylor-Green initial velocity
+    u = U (-cos kx sin ky, sin kx cos ky) with its pressure p = -rho U^2/4 (cos 2kx + cos 2ky),
+    k = 2 pi / L."""
+    dim, dx = case.dim, case.discretisation.dx
+    gp = case.geometry.params
+    L = gp["length"]
+    n = int(round(L / dx))
+    fx = grid([n] * dim, dx, [0.5 * dx] * dim)
+    u = np.zeros_like(fx)
+    p = np.zeros(fx.shape[0])
+    if gp["initial_velocity"] == "taylor_green":
+        k, U, rho0 = 2 * np.pi / L, gp["velocity_amplitude"], case.physics.rho0
+        X, Y = fx[:, 0], fx[:, 1]
+        u[:, 0] = -U * np.cos(k * X) * np.sin(k * Y)
+        u[:, 1] = U * np.sin(k * X) * np.cos(k * Y)
+        p = -0.25 * rho0 * U * U * (np.cos(2 * k * X) + np.cos(2 * k * Y))
+    st = _assemble(dim, dx, case.physics.rho0, fx, None, fluid_u=u, fluid_p=p)
+    return Scene(st, np.zeros(dim), np.full(dim, n * dx), (True,) * dim, {"length": n * dx})
+
+
+BUILDERS = {"tank": tank, "dam_break": dam_break, "channel": channel, "periodic_box": periodic_box}
+
+
+def build_scene(case) -> Scene:
+    return BUILDERS[case.geometry.type](case)

@@ -1,0 +1,150 @@
+"""Checkpoints: the full owned state, bit for bit, with checksums so a corrupt restart fails loudly."""
+
+from __future__ import annotations
+
+import re
+import zlib
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from ..state import FIELDS, ParticleState
+from .atomic import atomic_path, atomic_write_text
+
+FORMAT = "pisph-checkpoint"
+VERSION = 1
+CKPT_DIR = "checkpoints"
+LATEST = "latest"
+CKPT_RE = re.compile(r"ckpt_(\d{8,})\.h5$")
+SCALARS = (bool, int, float, str, np.integer, np.floating, np.bool_)
+
+
+class CheckpointError(RuntimeError):
+    pass
+
+
+def crc32(a: np.ndarray) -> int:
+    return zlib.crc32(np.ascontiguousarray(a).tobytes())
+
+
+def check_scalars(what: str, d: dict) -> None:
+    for k, v in d.items():
+        if not isinstance(k, str) or not isinstance(v, SCALARS):
+            raise TypeError(f"checkpoint {what}[{k!r}] = {v!r}: only str keys and scalar values are stored")
+
+
+def write_checkpoint(run_dir, state: ParticleState, meta: dict, keep: int = 2) -> Path:
+    """Write ``checkpoints/ckpt_{step:08d}.h5``, point ``checkpoints/latest`` at it, prune to ``keep``."""
+    if keep < 1:
+        raise ValueError("keep must be at least 1")
+    check_scalars("extra", state.extra)
+    check_scalars("meta", meta)
+    ckdir = Path(run_dir) / CKPT_DIR
+    ckdir.mkdir(parents=True, exist_ok=True)
+    path = ckdir / f"ckpt_{state.step:08d}.h5"
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        fill(f, state, meta)
+    atomic_write_text(ckdir / LATEST, path.name + "\n")
+    prune(ckdir, state.step, keep)
+    return path
+
+
+def fill(f: h5py.File, state: ParticleState, meta: dict) -> None:
+    for name, a in state.owned().items():
+        # contiguous, uncompressed: the bytes on disk are the array's bytes
+        d = f.create_dataset(name, data=np.ascontiguousarray(a))
+        d.attrs["crc32"] = crc32(a)
+    f.attrs.update(format=FORMAT, version=VERSION, checksum="crc32", dim=state.dim,
+                   n=state.n_owned, t=float(state.t), step=int(state.step), dt=float(state.dt))
+    # separate groups keep user keys from colliding with the header attributes
+    f.create_group("extra").attrs.update(state.extra)
+    f.create_group("meta").attrs.update(meta)
+
+
+def prune(ckdir: Path, step: int, keep: int) -> None:
+    """Keep the new checkpoint and the ``keep - 1`` newest before it.
+
+    Checkpoints with a higher step belong to a timeline abandoned by restarting from an older one,
+    and ``latest`` no longer leads to them, so they go too.
+    """
+    steps = sorted(int(m.group(1)) for p in ckdir.iterdir() if (m := CKPT_RE.fullmatch(p.name)))
+    older = [s for s in steps if s < step]
+    survivors = {step, *older[max(0, len(older) - (keep - 1)):]}
+    for s in steps:
+        if s not in survivors:
+            (ckdir / f"ckpt_{s:08d}.h5").unlink(missing_ok=True)
+
+
+def resolve(src) -> Path:
+    """A checkpoint file, a ``latest`` pointer file, a checkpoints dir or a run dir -> checkpoint file."""
+    src = Path(src)
+    if src.is_dir():
+        in_ckdir = src.name == CKPT_DIR and (src / LATEST).exists()
+        pointer = src / LATEST if in_ckdir else src / CKPT_DIR / LATEST
+    elif src.name == LATEST:
+        pointer = src
+    else:
+        return src
+    if not pointer.is_file():
+        raise CheckpointError(f"no checkpoint pointer {pointer}: the run has written no checkpoint")
+    name = pointer.read_text(encoding="utf-8").strip()
+    if not CKPT_RE.fullmatch(name):
+        raise CheckpointError(f"checkpoint pointer {pointer} holds {name!r}, not a checkpoint file name")
+    return pointer.parent / name
+
+
+def read_checkpoint(src) -> tuple[ParticleState, dict]:
+    """Rebuild the saved state (owned particles only, ``n_owned == n``) and its meta dict."""
+    path = resolve(src)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path}: file not found")
+    try:
+        with h5py.File(path, "r") as f:
+            return load(f, path)
+    except OSError as e:
+        raise CheckpointError(f"checkpoint {path}: unreadable HDF5 (truncated or corrupt): {e}") from e
+
+
+def attr_dict(attrs) -> dict:
+    # numpy scalars back to Python ones, so a restarted run sees the types it stored
+    return {k: v.item() if isinstance(v, np.generic) else v for k, v in attrs.items()}
+
+
+def load(f: h5py.File, path: Path) -> tuple[ParticleState, dict]:
+    check_header(f, path)
+    dim, n = int(f.attrs["dim"]), int(f.attrs["n"])
+    arrays = {name: load_field(f, path, name, n, dim) for name in FIELDS}
+    state = ParticleState(dim=dim, n_owned=n, t=float(f.attrs["t"]), step=int(f.attrs["step"]),
+                          dt=float(f.attrs["dt"]), extra=attr_dict(f["extra"].attrs), **arrays)
+    return state, attr_dict(f["meta"].attrs)
+
+
+def check_header(f: h5py.File, path: Path) -> None:
+    tag = f.attrs.get("format")
+    if tag != FORMAT:
+        raise CheckpointError(f"checkpoint {path}: foreign HDF5 file "
+                              f"(format tag {tag!r}, expected {FORMAT!r})")
+    version = f.attrs.get("version")
+    if version != VERSION:
+        raise CheckpointError(f"checkpoint {path}: format version {version}, this pisph reads {VERSION}")
+    missing = [k for k in ("dim", "n", "t", "step", "dt") if k not in f.attrs]
+    missing += [g for g in ("extra", "meta") if g not in f]
+    if missing:
+        raise CheckpointError(f"checkpoint {path}: header lacks {missing}")
+
+
+def load_field(f: h5py.File, path: Path, name: str, n: int, dim: int) -> np.ndarray:
+    if name not in f:
+        raise CheckpointError(f"checkpoint {path}: missing field {name!r}")
+    dtype, comp = FIELDS[name]
+    want = (n, dim) if comp == "dim" else (n,)
+    d = f[name]
+    if d.shape != want or d.dtype != dtype:
+        raise CheckpointError(f"checkpoint {path}: field {name!r} is {d.shape} {d.dtype}, "
+                              f"expected {want} {np.dtype(dtype)}")
+    a = d[()]
+    if "crc32" not in d.attrs or crc32(a) != int(d.attrs["crc32"]):
+        raise CheckpointError(f"checkpoint {path}: checksum mismatch in field {name!r} (corrupt file)")
+    return a
+

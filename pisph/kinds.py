@@ -1,0 +1,24 @@
+"""Particle kinds. Stored as int8 in ``ParticleState.kind``."""
+
+import numpy as np
+
+FLUID = 0  # clear water (phase C)
+TURBID = 1  # turbidity water particle, TWP (phase T)
+WALL = 2  # wall layer: a PPE unknown, fixed in space
+DUMMY = 3  # dummy layers behind a wall: pressure tied to a parent wall particle
+BED = 4  # interface bed particle (IWP): a PPE unknown, erodible
+BED_DUMMY = 5  # bed particle supporting the kernel under the interface
+DORMANT = 6  # deep bed particle: outside every loop
+INLET = 7  # inlet buffer particle
+OUTLET = 8  # outlet buffer particle
+
+NAMES = {FLUID: "fluid", TURBID: "turbid", WALL: "wall", DUMMY: "dummy", BED: "bed",
+         BED_DUMMY: "bed_dummy", DORMANT: "dormant", INLET: "inlet", OUTLET: "outlet"}
+
+MOVING = (FLUID, TURBID)  # integrated by the momentum equation
+SOLID = (WALL, BED)  # fixed unknowns of the PPE
+DUMMIES = (DUMMY, BED_DUMMY)  # pressure tied to a parent
+
+
+def mask(kind: np.ndarray, kinds) -> np.ndarray:
+    return np.isin(kind, np.asarray(kinds, dtype=np.int8))

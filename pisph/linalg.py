@@ -1,0 +1,136 @@
+"""The only petsc4py user: the PPE matrix from CSR, and KSP + hypre BoomerAMG under the prefix ``ppe_``.
+
+Options are layered: built-in defaults < the case's ``[solver]``/``[solver.petsc]`` < the command line
+(``-ppe_ksp_type gmres``), as in DOLFINx and Firedrake.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import petsc4py
+
+petsc4py.init(["pisph"])
+from petsc4py import PETSc  # noqa: E402
+
+PREFIX = "ppe_"
+
+#: tuned BoomerAMG settings (DESIGN.md "PETSc"; measured in benchmarks/ppe_solvers.py)
+BOOMERAMG_TUNED = {
+    "pc_hypre_boomeramg_coarsen_type": "HMIS",
+    "pc_hypre_boomeramg_interp_type": "ext+i",
+    "pc_hypre_boomeramg_P_max": "4",
+    "pc_hypre_boomeramg_agg_nl": "1",
+}
+
+
+class SolverError(RuntimeError):
+    pass
+
+
+@dataclass
+class SolveInfo:
+    iterations: int
+    residual: float
+    reason: int
+    setup_s: float
+    solve_s: float
+    n: int
+
+
+def _mpi_comm(domain):
+    comm = getattr(domain, "mpi_comm", None)
+    return PETSc.COMM_SELF if comm is None else PETSc.Comm(comm)
+
+
+class PressureSolver:
+    """KSP for A p = b; a new operator each step (the particle graph changes), warm-started."""
+
+    def __init__(self, solver_cfg, domain=None, dim: int = 3, cli_options: dict | None = None):
+        self.comm = _mpi_comm(domain)
+        opts = PETSc.Options()
+        for k, v in (cli_options or {}).items():
+            opts.setValue(PREFIX + k, v)
+        defaults = {"ksp_type": solver_cfg.ksp_type, "pc_type": solver_cfg.pc_type,
+                    "ksp_rtol": repr(solver_cfg.rtol), "ksp_atol": repr(solver_cfg.atol),
+                    "ksp_max_it": str(solver_cfg.max_it)}
+        if solver_cfg.pc_type == "hypre":
+            defaults["pc_hypre_type"] = "boomeramg"
+            defaults.update(BOOMERAMG_TUNED)
+            if dim == 3:
+                defaults["pc_hypre_boomeramg_strong_threshold"] = "0.5"
+        defaults.update(dict(solver_cfg.petsc))
+        for k, v in defaults.items():
+            if not (cli_options and k in cli_options):  # the command line wins
+                opts.setValue(PREFIX + k, v)
+        self.ksp = PETSc.KSP().create(comm=self.comm)
+        self.ksp.setOptionsPrefix(PREFIX)
+        self.ksp.setInitialGuessNonzero(True)
+        self.ksp.setFromOptions()
+        self.ksp.setConvergenceHistory()
+        self._n = None
+
+    def options(self) -> dict[str, str]:
+        """The effective ``ppe_`` options (for the run log)."""
+        out = {}
+        opts = PETSc.Options().getAll()
+        for k, v in opts.items():
+            if k.startswith(PREFIX):
+                out[k] = v
+        return out
+
+    def solve(self, indptr, cols, vals, b, x0, n_global: int, row_start: int) -> tuple:
+        n = b.size
+        t0 = time.perf_counter()
+        A = PETSc.Mat().createAIJ(size=((n, n_global), (n, n_global)),
+                                  csr=(indptr.astype(PETSc.IntType, copy=False),
+                                       cols.astype(PETSc.IntType, copy=False), vals), comm=self.comm)
+        A.assemble()
+        bv = A.createVecLeft()
+        xv = A.createVecRight()
+        bv.setArray(b)
+        xv.setArray(x0)
+        if self._n != (n, n_global):  # PETSc cannot resize a KSP's operators in place
+            self.ksp.reset()
+            self._n = (n, n_global)
+        self.ksp.setOperators(A)
+        self.ksp.setUp()
+        t1 = time.perf_counter()
+        self.ksp.solve(bv, xv)
+        t2 = time.perf_counter()
+        reason = self.ksp.getConvergedReason()
+        its = self.ksp.getIterationNumber()
+        res = self.ksp.getResidualNorm()
+        x = xv.getArray().copy()
+        A.destroy()
+        bv.destroy()
+        xv.destroy()
+        info = SolveInfo(its, float(res), int(reason), t1 - t0, t2 - t1, n_global)
+        if reason < 0:
+            names = {v: k for k, v in vars(PETSc.KSP.ConvergedReason).items() if isinstance(v, int)}
+            raise SolverError(f"PPE solve diverged: reason {names.get(reason, reason)} ({reason}) after "
+                              f"{its} iterations, residual {res:.3e}, {n_global} unknowns")
+        if not np.all(np.isfinite(x)):
+            raise SolverError(f"PPE solve returned non-finite pressures ({n_global} unknowns)")
+        return x, info
+
+
+def split_petsc_args(argv: list[str]) -> tuple[list[str], dict[str, str]]:
+    """Separate ``-ppe_<option> [value]`` tokens (PETSc's) from the rest of a command line."""
+    rest, opts = [], {}
+    k = 0
+    while k < len(argv):
+        a = argv[k]
+        if a.startswith("-" + PREFIX):
+            name = a[1 + len(PREFIX):]
+            if k + 1 < len(argv) and not argv[k + 1].startswith("-"):
+                opts[name] = argv[k + 1]
+                k += 1
+            else:
+                opts[name] = ""
+        else:
+            rest.append(a)
+        k += 1
+    return rest, opts

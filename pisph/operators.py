@@ -1,0 +1,232 @@
+"""SPH pair sums over a CSR neighbour list (numba).
+
+Each function loops over the rows ``query[a]`` of a :class:`~pisph.neighbours.NeighbourList` and writes
+results at the particle index ``i = query[a]``; entries of particles that are not rows are left alone.
+Convention: ``r_ij = r_i - r_j``, ``u_ij = u_i - u_j``, ``grad_i W_ij = W'(r) r_ij / r`` (SPEC.md section 1).
+"""
+
+import numpy as np
+from numba import njit, prange
+
+from .kernel import dwdr, w
+
+
+@njit(parallel=True, cache=True)
+def density_rate(x, u, mass, rho, rho0, kind, query, offsets, indices, h, wfac, dwfac, rho_out, sig_out,
+                 divr_out, wet_out):
+    """Summation density, Wang et al. 2018 eq. (9); the HS rate sig_i = (1/rho0_i) sum_j M_j u_ij.grad_i W_ij
+    (SPEC 3.5, the exact time derivative of eq. (9)); div r = -sum_j V_j r_ij.grad_i W_ij (Lee et al. 2008);
+    and ``wet_out``, the part of the summation density carried by fluid and TWP particles.
+    """
+    dim = x.shape[1]
+    h_inv = 1.0 / h
+    r2max = 4.0 * h * h
+    for a in prange(query.size):
+        i = query[a]
+        s_rho = 0.0
+        s_sig = 0.0
+        s_divr = 0.0
+        s_wet = 0.0
+        for k in range(offsets[a], offsets[a + 1]):
+            j = indices[k]
+            r2 = 0.0
+            for d in range(dim):
+                t = x[i, d] - x[j, d]
+                r2 += t * t
+            if r2 >= r2max:
+                continue
+            r = np.sqrt(r2)
+            wij = mass[j] * w(r, h_inv, wfac)
+            s_rho += wij
+            if kind[j] <= 1:  # FLUID, TURBID
+                s_wet += wij
+            if r > 1e-12:
+                f = dwdr(r, h_inv, dwfac) / r  # grad_i W_ij = f r_ij
+                uij_rij = 0.0
+                for d in range(dim):
+                    uij_rij += (u[i, d] - u[j, d]) * (x[i, d] - x[j, d])
+                s_sig += mass[j] * f * uij_rij
+                s_divr -= mass[j] / rho[j] * f * r2
+        rho_out[i] = s_rho
+        sig_out[i] = s_sig / rho0[i]
+        divr_out[i] = s_divr
+        wet_out[i] = s_wet
+
+
+@njit(parallel=True, cache=True)
+def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, out):
+    """CISPH kernel-gradient correction L_i = M_i^-1, M_i = sum_j V_j grad_i W_ij (x) (r_j - r_i)
+    (Bonet & Lok 1999; Khayyer, Gotoh & Shao 2008). L = I where M_i is near-singular (truncated support).
+    """
+    dim = x.shape[1]
+    h_inv = 1.0 / h
+    r2max = 4.0 * h * h
+    for a in prange(query.size):
+        i = query[a]
+        m = np.zeros((dim, dim))
+        for k in range(offsets[a], offsets[a + 1]):
+            j = indices[k]
+            r2 = 0.0
+            for d in range(dim):
+                t = x[i, d] - x[j, d]
+                r2 += t * t
+            if r2 >= r2max or r2 < 1e-24:
+                continue
+            r = np.sqrt(r2)
+            f = dwdr(r, h_inv, dwfac) / r * mass[j] / rho[j]
+            for p in range(dim):
+                for q in range(dim):
+                    m[p, q] -= f * (x[i, p] - x[j, p]) * (x[i, q] - x[j, q])
+        det = np.linalg.det(m)
+        if abs(det) < det_min:
+            out[i] = np.eye(dim)
+        else:
+            out[i] = np.linalg.inv(m)
+
+
+@njit(parallel=True, cache=True)
+def velocity_gradient(x, u, mass, rho, query, offsets, indices, h, dwfac, out):
+    """du_l/dx_m |_i = sum_j V_j (u_lj - u_li) dW_ij/dx_m|_i (SPEC 4.2)."""
+    dim = x.shape[1]
+    h_inv = 1.0 / h
+    r2max = 4.0 * h * h
+    for a in prange(query.size):
+        i = query[a]
+        g = np.zeros((dim, dim))
+        for k in range(offsets[a], offsets[a + 1]):
+            j = indices[k]
+            r2 = 0.0
+            for d in range(dim):
+                t = x[i, d] - x[j, d]
+                r2 += t * t
+            if r2 >= r2max or r2 < 1e-24:
+                continue
+            r = np.sqrt(r2)
+            f = dwdr(r, h_inv, dwfac) / r * mass[j] / rho[j]
+            for p in range(dim):
+                for q in range(dim):
+                    g[p, q] += (u[j, p] - u[i, p]) * f * (x[i, q] - x[j, q])
+        out[i] = g
+
+
+@njit(parallel=True, cache=True)
+def viscous_sps_accel(x, u, mass, rho, tau, query, offsets, indices, h, dwfac, nu, eta2, use_tau, out):
+    """Laminar viscosity in the Morris et al. (1997) / Shao & Lo (2003) form (SPEC 4.1, replacing the
+    garbled eq. (12)), plus the SPS stress divergence of Wang et al. 2018 eq. (11) when ``use_tau``:
+    (1/rho div tau)_i = sum_j M_j (tau_j/rho_j^2 + tau_i/rho_i^2) . grad_i W_ij.
+    Wall and dummy particles take part with u = 0 (no-slip) and tau = 0.
+    """
+    dim = x.shape[1]
+    h_inv = 1.0 / h
+    r2max = 4.0 * h * h
+    for a in prange(query.size):
+        i = query[a]
+        acc = np.zeros(dim)
+        for k in range(offsets[a], offsets[a + 1]):
+            j = indices[k]
+            r2 = 0.0
+            for d in range(dim):
+                t = x[i, d] - x[j, d]
+                r2 += t * t
+            if r2 >= r2max or r2 < 1e-24:
+                continue
+            r = np.sqrt(r2)
+            f = dwdr(r, h_inv, dwfac) / r  # grad_i W_ij = f r_ij ; r_ij.grad_i W_ij = f r2
+            c = 4.0 * mass[j] * nu * f * r2 / ((rho[i] + rho[j]) * (r2 + eta2))
+            for d in range(dim):
+                acc[d] += c * (u[i, d] - u[j, d])
+            if use_tau:
+                ri2 = 1.0 / (rho[i] * rho[i])
+                rj2 = 1.0 / (rho[j] * rho[j])
+                for p in range(dim):
+                    s = 0.0
+                    for q in range(dim):
+                        s += (tau[j, p, q] * rj2 + tau[i, p, q] * ri2) * (x[i, q] - x[j, q])
+                    acc[p] += mass[j] * f * s
+        out[i] = acc
+
+
+@njit(parallel=True, cache=True)
+def pressure_accel(x, p, mass, rho, lcorr, query, offsets, indices, h, dwfac, corrected, out):
+    """-(grad P / rho)_i by the symmetric form of Wang et al. 2018 eq. (10),
+    sum_j M_j (P_i/rho_i^2 + P_j/rho_j^2) grad_i W_ij; with ``corrected`` the gradient is the
+    antisymmetrised corrected one 0.5 (L_i + L_j) grad_i W_ij (SPEC 3.2), which keeps momentum exact.
+    """
+    dim = x.shape[1]
+    h_inv = 1.0 / h
+    r2max = 4.0 * h * h
+    for a in prange(query.size):
+        i = query[a]
+        acc = np.zeros(dim)
+        pi = p[i] / (rho[i] * rho[i])
+        for k in range(offsets[a], offsets[a + 1]):
+            j = indices[k]
+            r2 = 0.0
+            for d in range(dim):
+                t = x[i, d] - x[j, d]
+                r2 += t * t
+            if r2 >= r2max or r2 < 1e-24:
+                continue
+            r = np.sqrt(r2)
+            c = mass[j] * (pi + p[j] / (rho[j] * rho[j])) * dwdr(r, h_inv, dwfac) / r
+            if corrected:
+                for e in range(dim):
+                    s = 0.0
+                    for d in range(dim):
+                        s += 0.5 * (lcorr[i, e, d] + lcorr[j, e, d]) * (x[i, d] - x[j, d])
+                    acc[e] -= c * s
+            else:
+                for d in range(dim):
+                    acc[d] -= c * (x[i, d] - x[j, d])
+        out[i] = acc
+
+
+@njit(parallel=True, cache=True)
+def corrected_divergence(x, u, mass, rho, lcorr, query, offsets, indices, h, dwfac, out):
+    """(div u)_i = -sum_j V_j u_ij . L_i grad_i W_ij: exact for linear velocity fields (CISPH source)."""
+    dim = x.shape[1]
+    h_inv = 1.0 / h
+    r2max = 4.0 * h * h
+    for a in prange(query.size):
+        i = query[a]
+        s = 0.0
+        for k in range(offsets[a], offsets[a + 1]):
+            j = indices[k]
+            r2 = 0.0
+            for d in range(dim):
+                t = x[i, d] - x[j, d]
+                r2 += t * t
+            if r2 >= r2max or r2 < 1e-24:
+                continue
+            r = np.sqrt(r2)
+            f = dwdr(r, h_inv, dwfac) / r * mass[j] / rho[j]
+            for e in range(dim):
+                g = 0.0
+                for d in range(dim):
+                    g += lcorr[i, e, d] * (x[i, d] - x[j, d])
+                s -= (u[i, e] - u[j, e]) * f * g
+        out[i] = s
+
+
+@njit(parallel=True, cache=True)
+def laplacian(x, phi, mass, rho, query, offsets, indices, h, dwfac, eta2, out):
+    """sum_j a_ij (phi_j - phi_i) with the PPE weights a_ij of eq. (13) plus eta^2 (SPEC 3.2)."""
+    dim = x.shape[1]
+    h_inv = 1.0 / h
+    r2max = 4.0 * h * h
+    for a in prange(query.size):
+        i = query[a]
+        s = 0.0
+        for k in range(offsets[a], offsets[a + 1]):
+            j = indices[k]
+            r2 = 0.0
+            for d in range(dim):
+                t = x[i, d] - x[j, d]
+                r2 += t * t
+            if r2 >= r2max or r2 < 1e-24:
+                continue
+            r = np.sqrt(r2)
+            rs = rho[i] + rho[j]
+            aij = -8.0 * mass[j] / (rs * rs) * dwdr(r, h_inv, dwfac) * r / (r2 + eta2)
+            s += aij * (phi[j] - phi[i])
+        out[i] = s

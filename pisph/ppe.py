@@ -1,0 +1,169 @@
+"""Pressure Poisson equation: unknown numbering, sources and CSR rows (numba).
+
+Written as L(P)_i = RHS_i with the Laplacian of Wang et al. 2018 eq. (13) plus eta^2 (SPEC 3.2) and
+handed to PETSc as A = -L, b = -RHS so the diagonal is positive. Free-surface particles are Dirichlet
+(P = 0) and are not unknowns; a dummy's pressure is its parent wall particle's plus an offset
+(SPEC 3.4), so its column folds into the parent's.
+"""
+
+import numpy as np
+from numba import njit, prange
+
+from . import kinds
+from .kernel import dwdr
+
+SOURCES = ("density_invariant", "divergence_free", "hs", "hs_ecs")
+
+
+def rhs(source: str, dt: float, rho_star, rho0, sig_star, div_star, eps_n, sig_n):
+    """Right-hand sides RHS_i of L(P)_i = RHS_i (SPEC 3.3, 3.5), for the arrays given (owned rows)."""
+    if source == "density_invariant":  # Shao & Lo 2003
+        return (rho0 - rho_star) / (rho0 * dt * dt)
+    if source == "divergence_free":  # Cummins & Rudman 1999
+        return div_star / dt
+    if source == "hs":  # Khayyer, Gotoh & Shao 2009: rate of the summation density at r*
+        return -sig_star / dt
+    if source == "hs_ecs":  # Khayyer & Gotoh 2011 ECS, SPH translation of SPEC 3.5
+        return -(sig_star + np.abs(eps_n) * sig_n + np.abs(sig_n) * eps_n) / dt
+    raise ValueError(f"unknown PPE source {source!r}; allowed: {', '.join(SOURCES)}")
+
+
+def number_unknowns(kind, free_surface, n_owned, row_start):
+    """Global row of each owned unknown (fluid, turbid, wall, bed not at the free surface), else -1."""
+    k = kind[:n_owned]
+    is_unknown = kinds.mask(k, kinds.MOVING + kinds.SOLID) & ~free_surface[:n_owned]
+    col = np.full(kind.shape[0], -1, np.int64)
+    idx = np.flatnonzero(is_unknown)
+    col[idx] = row_start + np.arange(idx.size)
+    return col, idx
+
+
+@njit(cache=True)
+def fold_dummies(kind, x, rho0, parent, col, off, fix, g, hydrostatic, owned_only, n_owned):
+    """P_d = P_w(d) + rho0 g.(r_d - r_w): the hydrostatic Neumann offset (SPEC 3.4, errata item 17),
+    or zero offset (the paper's zero-gradient condition) when ``hydrostatic`` is false."""
+    n = n_owned if owned_only else kind.shape[0]
+    dim = x.shape[1]
+    for d in range(n):
+        if kind[d] != 3 and kind[d] != 5:  # DUMMY, BED_DUMMY
+            continue
+        w = parent[d]
+        b = 0.0
+        if hydrostatic:
+            for e in range(dim):
+                b += rho0[d] * g[e] * (x[d, e] - x[w, e])
+        col[d] = col[w]
+        off[d] = off[w] + b
+        fix[d] = fix[w] + b
+
+
+@njit(parallel=True, cache=True)
+def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, dwfac, eta2,
+          row_start, raw_ptr, raw_col, raw_val, nnz, b):
+    dim = x.shape[1]
+    h_inv = 1.0 / h
+    r2max = 4.0 * h * h
+    for r in prange(rows.size):
+        i = rows[r]
+        a = qpos[r]
+        ci = col[i]
+        base = raw_ptr[r]
+        raw_col[base] = ci
+        diag = 0.0
+        bi = rhs_v[r]
+        m = 1
+        for k in range(offsets[a], offsets[a + 1]):
+            j = indices[k]
+            r2 = 0.0
+            for d in range(dim):
+                t = x[i, d] - x[j, d]
+                r2 += t * t
+            if r2 >= r2max or r2 < 1e-24:
+                continue
+            rr = np.sqrt(r2)
+            rs = rho[i] + rho[j]
+            aij = -8.0 * mass[j] / (rs * rs) * dwdr(rr, h_inv, dwfac) * rr / (r2 + eta2)
+            cj = col[j]
+            if cj < 0:
+                bi -= aij * fix[j]
+                diag -= aij
+            elif cj == ci:  # a dummy of i itself: P_j - P_i = off_j
+                bi -= aij * off[j]
+            else:
+                bi -= aij * off[j]
+                diag -= aij
+                raw_col[base + m] = cj
+                raw_val[base + m] = aij
+                m += 1
+        raw_val[base] = diag
+        # merge duplicate columns (several dummies folding into one parent); rows are short
+        for p in range(base + 2, base + m):
+            cv = raw_col[p]
+            vv = raw_val[p]
+            q = p - 1
+            while q > base and raw_col[q] > cv:
+                raw_col[q + 1] = raw_col[q]
+                raw_val[q + 1] = raw_val[q]
+                q -= 1
+            raw_col[q + 1] = cv
+            raw_val[q + 1] = vv
+        w = base + 1
+        for p in range(base + 2, base + m):
+            if raw_col[p] == raw_col[w]:
+                raw_val[w] += raw_val[p]
+            else:
+                w += 1
+                raw_col[w] = raw_col[p]
+                raw_val[w] = raw_val[p]
+        cnt = w - base + 1 if m > 1 else 1
+        if diag == 0.0:  # isolated unknown: pin it to zero rather than hand PETSc an empty row
+            raw_val[base] = 1.0
+            cnt = 1
+            bi = 0.0
+        nnz[r] = cnt
+        b[r] = bi
+
+
+@njit(cache=True)
+def _compact(raw_ptr, raw_col, raw_val, nnz, sign):
+    nrow = nnz.size
+    indptr = np.zeros(nrow + 1, np.int32)
+    for r in range(nrow):
+        indptr[r + 1] = indptr[r] + nnz[r]
+    cols = np.empty(indptr[-1], np.int32)
+    vals = np.empty(indptr[-1])
+    for r in range(nrow):
+        # diagonal first in raw storage; PETSc wants sorted columns
+        dcol = raw_col[raw_ptr[r]]
+        dval = raw_val[raw_ptr[r]]
+        out = indptr[r]
+        placed = False
+        for p in range(raw_ptr[r] + 1, raw_ptr[r] + nnz[r]):
+            if not placed and raw_col[p] > dcol:
+                cols[out] = dcol
+                vals[out] = sign * dval
+                out += 1
+                placed = True
+            cols[out] = raw_col[p]
+            vals[out] = sign * raw_val[p]
+            out += 1
+        if not placed:
+            cols[out] = dcol
+            vals[out] = sign * dval
+    return indptr, cols, vals
+
+
+def assemble(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl, h, dwfac, eta2, row_start):
+    """CSR (indptr, global cols, values) and b of A P = b, A = -L, b = -RHS, for the owned unknowns
+    ``rows`` (particle indices, in row order); ``qpos[r]`` is the row of ``rows[r]`` in ``nl``."""
+    counts = nl.offsets[qpos + 1] - nl.offsets[qpos] + 1
+    raw_ptr = np.zeros(rows.size + 1, np.int64)
+    np.cumsum(counts, out=raw_ptr[1:])
+    raw_col = np.empty(raw_ptr[-1], np.int64)
+    raw_val = np.empty(raw_ptr[-1])
+    nnz = np.empty(rows.size, np.int64)
+    b = np.empty(rows.size)
+    _rows(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl.offsets, nl.indices, h, dwfac, eta2,
+          row_start, raw_ptr, raw_col, raw_val, nnz, b)
+    indptr, cols, vals = _compact(raw_ptr, raw_col, raw_val, nnz, -1.0)
+    return indptr, cols, vals, -b

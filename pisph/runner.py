@@ -1,0 +1,160 @@
+"""The simulation loop: output cadence, progress line with ETA, guards and checkpoints."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from decomposition import make_domain
+
+from . import kinds
+from .case import Case, dump_case_toml
+from .diagnostics import SimulationError, kinetic_energy
+from .geometry import build_scene
+from .io.checkpoint import read_checkpoint, write_checkpoint
+from .io.probes import ProbeWriter, interpolate_probes
+from .io.rundir import prepare_run_dir, setup_logging
+from .io.snapshots import SnapshotWriter
+from .linalg import PressureSolver, SolverError
+from .scheme import SKIN, ISPHStep
+
+log = logging.getLogger("pisph")
+
+
+class RunFailed(RuntimeError):
+    """The run stopped on a guard; the last good state was written as a checkpoint."""
+
+
+@dataclass
+class RunResult:
+    run_dir: Path
+    state: object
+    steps: int
+    wall_s: float
+    timings: dict = field(default_factory=dict)
+    history: list = field(default_factory=list)  # (t, step, dt, its, kinetic energy) per step
+    particle_steps: int = 0
+
+
+def halo_width(case: Case) -> float:
+    """Kernel support plus skin, and at least the reach of a corner dummy to its parent wall particle."""
+    d = case.discretisation
+    return max(2 * case.h + SKIN * d.dx, (d.wall_layers - 1) * d.dx * math.sqrt(case.dim) + 0.5 * d.dx)
+
+
+def _fmt_eta(s: float) -> str:
+    if not math.isfinite(s):
+        return "--"
+    s = int(s)
+    return f"{s // 3600:d}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+class Simulation:
+    def __init__(self, case: Case, overwrite: bool = False, restart: str | None = None,
+                 petsc_options: dict | None = None, quiet: bool = False, log_level: str = "INFO",
+                 write_output: bool = True):
+        self.case = case
+        out = Path(case.output.dir)
+        if restart is None:
+            self.run_dir = prepare_run_dir(out, overwrite, dump_case_toml(case))
+        else:
+            self.run_dir = out
+        setup_logging(self.run_dir, level=log_level, quiet=quiet)
+        scene = build_scene(case)
+        self.scene = scene
+        self.domain = make_domain(scene.lo, scene.hi, scene.periodic, halo_width(case))
+        self.solver = PressureSolver(case.solver, self.domain, case.dim, petsc_options)
+        self.stepper = ISPHStep(case, self.domain, self.solver)
+        if restart is not None:
+            src = self.run_dir if restart == "latest" else Path(restart)
+            st, _meta = read_checkpoint(src)
+            log.info("restart from %s at step %d, t = %.6g s", src, st.step, st.t)
+        else:
+            st = scene.state
+        self.state = st
+        self.stepper.initialise(st)
+        self.write_output = write_output
+        snap_index = int(st.extra.get("snap_index", 0))
+        self.snapshots = SnapshotWriter(self.run_dir, case.dim, case.output.fields, start_index=snap_index)
+        self.probes = None
+        if case.output.probes:
+            self.probes = ProbeWriter(self.run_dir, np.asarray(case.output.probes, float), case.dim,
+                                      resume_step=st.step if restart is not None else None)
+        self.next_output = float(st.extra.get("next_output", 0.0))
+        self.next_checkpoint = float(st.extra.get("next_checkpoint", case.output.checkpoint_every))
+
+    # -- output -------------------------------------------------------------------------------------
+    def _output(self) -> None:
+        st = self.state
+        if self.write_output:
+            self.snapshots.write(st)
+        if self.probes is not None:
+            pts = np.asarray(self.case.output.probes, float)
+            up, pp, _ = interpolate_probes(st.x, st.u, st.p, st.mass, st.rho, st.kind, st.n_owned, pts,
+                                           self.case.h, self.case.dim)
+            self.probes.write(st.t, st.step, up, pp)
+        self.next_output += self.case.output.every
+
+    def checkpoint(self, st=None) -> Path:
+        st = st or self.state
+        st.extra["snap_index"] = self.snapshots.index
+        st.extra["next_output"] = self.next_output
+        st.extra["next_checkpoint"] = self.next_checkpoint
+        return write_checkpoint(self.run_dir, st, {"case": self.case.name})
+
+    def _progress(self, info, t_wall0, t0_sim, ps_total) -> None:
+        st = self.state
+        el = time.perf_counter() - t_wall0
+        rate = ps_total / el if el > 0 else 0.0
+        frac = (st.t - t0_sim) / max(self.case.time.t_end - t0_sim, 1e-300)
+        eta = el * (1 - frac) / frac if frac > 0 else math.inf
+        log.info("step %6d  t %.5f  dt %.3e  PPE its %3d  res %.2e  |u|max %.3g  %.3g Mparticle-steps/s  "
+                 "ETA %s", st.step, st.t, st.dt, info.iterations, info.residual, info.umax, rate / 1e6,
+                 _fmt_eta(eta))
+
+    # -- the loop -----------------------------------------------------------------------------------
+    def run(self, max_steps: int | None = None) -> RunResult:
+        case, st = self.case, self.state
+        n_work = int(np.count_nonzero(kinds.mask(st.kind[: st.n_owned], kinds.MOVING + kinds.SOLID)))
+        log.info("case %s: %d particles (%d fluid/solid unknowns), dx = %g m, h = %g m, t_end = %g s",
+                 case.name, st.n_owned, n_work, case.discretisation.dx, case.h, case.time.t_end)
+        log.info("PETSc options: %s", " ".join(f"-{k} {v}" for k, v in sorted(self.solver.options().items())))
+        if st.step == 0 and self.next_output <= st.t + 1e-12:
+            self._output()
+        t_wall0 = time.perf_counter()
+        t0_sim, steps, ps_total = st.t, 0, 0
+        history = []
+        rows = self.stepper.moving
+        while st.t < case.time.t_end * (1 - 1e-12) and (max_steps is None or steps < max_steps):
+            st.dt = min(st.dt, case.time.t_end - st.t) if case.time.t_end - st.t > 0.01 * st.dt else st.dt
+            good = st.copy()
+            try:
+                info = self.stepper.step(st)
+            except (SimulationError, SolverError) as e:
+                msg = f"{e} (step {good.step + 1}, t = {good.t + good.dt:.6g} s)"
+                path = self.checkpoint(good)
+                log.error("run stopped: %s; last good state written to %s", msg, path)
+                raise RunFailed(f"{msg}; last good state: {path}") from e
+            steps += 1
+            ps_total += st.n_owned
+            rows = self.stepper.moving
+            history.append((st.t, st.step, st.dt, info.iterations, kinetic_energy(st, rows)))
+            if steps % case.output.log_every == 0:
+                self._progress(info, t_wall0, t0_sim, ps_total)
+            if st.t >= self.next_output - 1e-12:
+                self._output()
+            if st.t >= self.next_checkpoint - 1e-12:
+                self.next_checkpoint += case.output.checkpoint_every
+                self.stepper.rebuild(st)  # a restart rebuilds here too: bit-for-bit continuation
+                self.checkpoint()
+        wall = time.perf_counter() - t_wall0
+        if self.write_output:
+            self.checkpoint()
+        log.info("finished: %d steps in %.2f s (%.3g Mparticle-steps/s)", steps, wall,
+                 ps_total / max(wall, 1e-300) / 1e6)
+        return RunResult(self.run_dir, st, steps, wall, dict(self.stepper.timings), history, ps_total)

@@ -1,0 +1,251 @@
+"""ISPHStep: the projection step of SPEC 2.2 (variant (a): PPE at the predicted positions r*),
+composed once from what the case declares (no SPS loop for laminar runs, no shifting unless asked).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import freesurface, kinds, neighbours, operators, ppe, shifting, timestep, viscosity
+from .diagnostics import SimulationError, check_finite, check_inside
+from .kernel import factors
+
+SKIN = 0.25  # Verlet skin in units of dx: lists are rebuilt when a particle moved more than half of it
+
+
+@dataclass
+class StepInfo:
+    iterations: int = 0
+    residual: float = 0.0
+    n_unknowns: int = 0
+    n_surface: int = 0
+    rebuilds: int = 0
+    timings: dict = field(default_factory=dict)
+
+
+class ISPHStep:
+    def __init__(self, case, domain, solver):
+        self.case, self.domain, self.solver = case, domain, solver
+        d = case.discretisation
+        self.dim, self.dx, self.h = case.dim, d.dx, d.h_factor * d.dx
+        self.wfac, self.dwfac = factors(self.dim, self.h)
+        self.radius = 2.0 * self.h + SKIN * self.dx
+        self.eta2 = case.scheme.eta2_factor * self.h**2
+        self.g = np.asarray(case.physics.gravity, float)
+        self.accel = self.g + np.asarray(case.physics.body_force, float)
+        self.sps = case.physics.turbulence == "sps"
+        self.correct = case.scheme.kernel_correction
+        self.shift = case.scheme.shifting != "none"
+        self.nl = None
+        self.nu_t = None
+        self.timings: dict[str, float] = {}
+
+    # -- neighbour lists, ghosts and index maps -------------------------------------------------
+    def rebuild(self, st) -> None:
+        self.domain.setup(st)
+        k = st.kind
+        n = st.n_owned
+        self.moving = np.flatnonzero(kinds.mask(k[:n], kinds.MOVING))
+        self.solid = np.flatnonzero(kinds.mask(k[:n], kinds.SOLID))
+        rows = np.concatenate([self.moving, self.solid])
+        candidates = np.flatnonzero(k != kinds.DORMANT)
+        self.nl = neighbours.build(st.x, rows, candidates, self.radius)
+        self.rows = rows
+        self.n_moving = self.moving.size
+        lookup = np.full(int(st.gid.max()) + 1, -1, np.int64)
+        lookup[st.gid[n:][::-1]] = np.arange(st.n - 1, n - 1, -1)
+        lookup[st.gid[:n]] = np.arange(n)
+        self.dummies = np.flatnonzero(kinds.mask(k, kinds.DUMMIES))
+        self.parent = np.full(st.n, -1, np.int64)
+        pg = st.parent_gid[self.dummies]
+        if np.any(pg < 0):
+            raise ValueError("dummy particle without a parent wall particle")
+        self.parent[self.dummies] = lookup[pg]
+        if np.any(self.parent[self.dummies] < 0):
+            raise ValueError("a dummy's parent wall particle is not on this rank or in its halo")
+        self.lcorr = np.broadcast_to(np.eye(self.dim), (st.n, self.dim, self.dim)).copy()
+        self.tau = np.zeros((st.n, self.dim, self.dim))
+        self.rebuilds += 1
+
+    def _moving_rows(self):
+        nl = self.nl
+        return self.moving, nl.offsets[: self.n_moving + 1]
+
+    def _tic(self, name, t0):
+        t1 = time.perf_counter()
+        self.timings[name] = self.timings.get(name, 0.0) + t1 - t0
+        return t1
+
+    def initialise(self, st) -> None:
+        self.rebuilds = 0
+        self.rebuild(st)
+        if st.dt <= 0:
+            st.dt = timestep.next_dt(self.case.time, self.dx, self.h, float(np.abs(st.u).max(initial=0)),
+                                     self.case.physics.nu, float(np.linalg.norm(self.accel)), 0.0)
+
+    # -- one step -------------------------------------------------------------------------------
+    def step(self, st) -> StepInfo:
+        info = StepInfo()
+        self.rebuilds = 0
+        dt, case, dom = st.dt, self.case, self.domain
+        t0 = time.perf_counter()
+        if neighbours.max_displacement(self.nl, st.x) > 0.5 * SKIN * self.dx:
+            self.rebuild(st)
+        t0 = self._tic("neighbours", t0)
+        nl, n = self.nl, st.n_owned
+        mv, mv_off = self._moving_rows()
+        rows = self.rows
+
+        # 1-2: density and ECS inputs at r^n
+        rho_n = st.rho.copy()
+        sig_n = np.zeros(st.n)
+        divr = np.zeros(st.n)
+        wet = np.zeros(st.n)
+        operators.density_rate(st.x, st.u, st.mass, st.rho, st.rho0, st.kind, rows, nl.offsets, nl.indices,
+                               self.h, self.wfac, self.dwfac, rho_n, sig_n, divr, wet)
+        eps_n = rho_n / st.rho0 - 1.0
+        # 3: SPS stresses from the velocity gradient at r^n
+        acc = np.zeros((st.n, self.dim))
+        if self.sps:
+            grad = np.zeros((st.n, self.dim, self.dim))
+            operators.velocity_gradient(st.x, st.u, st.mass, st.rho, mv, mv_off, nl.indices, self.h,
+                                        self.dwfac, grad)
+            self.nu_t = np.zeros(st.n)
+            cs_dx2 = (case.physics.smagorinsky_cs * self.dx) ** 2
+            viscosity.sps_stress(grad, st.rho, mv, cs_dx2, self.tau, self.nu_t)
+            dom.refresh_array(self.tau, n)
+        operators.viscous_sps_accel(st.x, st.u, st.mass, st.rho, self.tau, mv, mv_off, nl.indices, self.h,
+                                    self.dwfac, case.physics.nu, self.eta2, self.sps, acc)
+        # 4: predictor (fluid and TWP only)
+        x_n = st.x[mv].copy()
+        u_n = st.u[mv].copy()
+        st.u[mv] = u_n + dt * (acc[mv] + self.accel)
+        st.x[mv] = x_n + dt * st.u[mv]
+        dom.refresh(st, ("x", "u"))
+        t0 = self._tic("forces", t0)
+
+        # 5: neighbours and density at r*
+        if neighbours.max_displacement(self.nl, st.x) > 0.5 * SKIN * self.dx:
+            before = st.x[mv].copy()
+            self.rebuild(st)
+            x_n += st.x[mv] - before  # periodic wrapping moves r^n with r*
+            nl = self.nl
+            rows = self.rows
+            mv, mv_off = self._moving_rows()
+        t0 = self._tic("neighbours", t0)
+        rho_s = st.rho.copy()
+        sig_s = np.zeros(st.n)
+        operators.density_rate(st.x, st.u, st.mass, st.rho, st.rho0, st.kind, rows, nl.offsets, nl.indices,
+                               self.h, self.wfac, self.dwfac, rho_s, sig_s, divr, wet)
+        st.rho[rows] = rho_s[rows]
+        dom.refresh(st, ("rho",))
+        if self.correct:
+            operators.correction_matrix(st.x, st.mass, st.rho, rows, nl.offsets, nl.indices, self.h,
+                                        self.dwfac, 1e-3, self.lcorr)
+            dom.refresh_array(self.lcorr, n)
+        div_s = None
+        if case.scheme.ppe_source == "divergence_free":
+            div_s = np.zeros(st.n)
+            if self.correct:
+                operators.corrected_divergence(st.x, st.u, st.mass, st.rho, self.lcorr, rows, nl.offsets,
+                                               nl.indices, self.h, self.dwfac, div_s)
+            else:
+                div_s = divergence_from_sig(sig_s, st.rho0, st.rho)
+        t0 = self._tic("forces", t0)
+
+        # 6-7: free surface, unknowns, PPE
+        fs = freesurface.flags(case.scheme.free_surface, case.scheme.free_surface_threshold, rows,
+                               st.rho, st.rho0, divr, st.n)
+        # a wall particle is Dirichlet only when dry: under a thin film it must still push back
+        solid = self.solid
+        fs[solid] = wet[solid] <= 0.0
+        n_fs = dom.allreduce(int(np.count_nonzero(fs[:n])))
+        pin = -1
+        if n_fs == 0:  # no free surface (periodic or closed): pin one pressure, the lowest global id
+            cand = rows[kinds.mask(st.kind[rows], kinds.MOVING)]
+            gmin = dom.allreduce(int(st.gid[cand].min(initial=np.iinfo(np.int64).max)), "min")
+            mine = cand[st.gid[cand] == gmin]
+            if mine.size:
+                pin = int(mine[0])
+                fs[pin] = True
+        col, unknowns = ppe.number_unknowns(st.kind, fs, n, 0)
+        n_loc = unknowns.size
+        row_start = dom.exscan(n_loc)
+        col[unknowns] += row_start
+        n_glob = dom.allreduce(n_loc)
+        dom.refresh_array(col, n)
+        off = np.zeros(st.n)
+        fix = np.zeros(st.n)  # Dirichlet values: 0 at the free surface
+        if pin >= 0:
+            fix[pin] = st.p[pin]
+        ppe.fold_dummies(st.kind, st.x, st.rho0, self.parent, col, off, fix, self.g,
+                         case.scheme.dummy_pressure == "hydrostatic", True, n)
+        for a in (col, off, fix):
+            dom.refresh_array(a, n)
+        qpos = np.empty(st.n, np.int64)
+        qpos[rows] = np.arange(rows.size)
+        rhs = ppe.rhs(case.scheme.ppe_source, dt, st.rho[unknowns], st.rho0[unknowns], sig_s[unknowns],
+                      None if div_s is None else div_s[unknowns], eps_n[unknowns], sig_n[unknowns])
+        indptr, cols, vals, b = ppe.assemble(st.x, st.mass, st.rho, col, off, fix, rhs, unknowns,
+                                             qpos[unknowns], nl, self.h, self.dwfac, self.eta2, row_start)
+        t0 = self._tic("ppe_assembly", t0)
+        sol, sinfo = self.solver.solve(indptr, cols, vals, b, st.p[unknowns], n_glob, row_start)
+        self.timings["petsc_setup"] = self.timings.get("petsc_setup", 0.0) + sinfo.setup_s
+        self.timings["petsc_solve"] = self.timings.get("petsc_solve", 0.0) + sinfo.solve_s
+        t0 = time.perf_counter()
+        p_full = np.zeros(st.n)
+        known = col[: n] < 0
+        p_full[:n] = fix[:n]
+        own_cols = col[:n][~known] - row_start
+        p_full[:n][~known] = sol[own_cols] + off[:n][~known]
+        st.p[:n] = p_full[:n]
+        if case.scheme.dummy_pressure == "corrector_hydrostatic":
+            dd = self.dummies[self.dummies < n]
+            w = self.parent[dd]
+            st.p[dd] = st.p[w] + st.rho0[dd] * ((st.x[dd] - st.x[w]) @ self.g)
+        dom.refresh(st, ("p",))
+
+        # 8: corrector
+        acc_p = np.zeros((st.n, self.dim))
+        operators.pressure_accel(st.x, st.p, st.mass, st.rho, self.lcorr, mv, mv_off, nl.indices, self.h,
+                                 self.dwfac, self.correct, acc_p)
+        u_star = st.u[mv].copy()
+        st.u[mv] = u_star + dt * acc_p[mv]
+        if case.scheme.position_update == "centred":  # Shao & Lo 2003
+            st.x[mv] = x_n + 0.5 * dt * (u_n + st.u[mv])
+        else:  # MPS-style, first order
+            st.x[mv] = x_n + dt * st.u[mv]
+        if self.shift:
+            dom.refresh(st, ("x", "u"))
+            shifting.shift(self, st, fs)
+        t0 = self._tic("correction", t0)
+
+        # guards, diagnostics, next dt
+        st.t += dt
+        st.step += 1
+        check_finite(st, mv)
+        check_inside(st, dom, 0.5 * self.dx)
+        dom.refresh(st, ("x", "u"))
+        umax = dom.allreduce(float(np.sqrt(np.max(np.sum(st.u[mv] ** 2, axis=1), initial=0.0))), "max")
+        amax = dom.allreduce(float(np.sqrt(np.max(np.sum((st.u[mv] - u_n) ** 2, axis=1), initial=0.0)))
+                             / dt, "max")
+        nu_t = dom.allreduce(float(self.nu_t.max(initial=0.0)), "max") if self.sps else 0.0
+        nu_max = case.physics.nu + nu_t
+        st.dt = timestep.next_dt(case.time, self.dx, self.h, umax, nu_max, amax, dt)
+        if st.dt < case.time.dt_min:
+            raise SimulationError(f"time step {st.dt:.3e} s fell below dt_min = {case.time.dt_min:.3e} s at "
+                                  f"step {st.step}, t = {st.t:.6g} s (max |u| = {umax:.3g} m/s, "
+                                  f"max |a| = {amax:.3g} m/s^2): the run is unstable")
+        info.iterations, info.residual, info.n_unknowns = sinfo.iterations, sinfo.residual, n_glob
+        info.n_surface, info.rebuilds = n_fs, self.rebuilds
+        info.umax = umax
+        self._tic("correction", t0)
+        return info
+
+
+def divergence_from_sig(sig, rho0, rho):
+    """(div u)_i = -(1/rho_i) sum_j M_j u_ij.grad_i W_ij = -(rho0_i/rho_i) sig_i (continuity form)."""
+    return -sig * rho0 / rho

@@ -1,0 +1,62 @@
+"""Optional particle shifting, Lind et al. (2012) Fickian form (SPEC 8). Off in paper-faithful mode."""
+
+import numpy as np
+from numba import njit, prange
+
+from .kernel import dwdr, w
+
+TENSILE_R, TENSILE_N = 0.2, 4  # Lind et al. 2012 (Manchester ISPH defaults)
+MAX_SHIFT = 0.1  # cap per step, in units of dx
+
+
+@njit(parallel=True, cache=True)
+def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, coeff, dr_out, du_out):
+    dim = x.shape[1]
+    h_inv = 1.0 / h
+    r2max = 4.0 * h * h
+    w_dx = w(dx, h_inv, wfac)
+    for a in prange(rows.size):
+        i = rows[a]
+        gc = np.zeros(dim)
+        gu = np.zeros((dim, dim))
+        for k in range(offsets[a], offsets[a + 1]):
+            j = indices[k]
+            r2 = 0.0
+            for d in range(dim):
+                t = x[i, d] - x[j, d]
+                r2 += t * t
+            if r2 >= r2max or r2 < 1e-24:
+                continue
+            r = np.sqrt(r2)
+            vf = mass[j] / rho[j] * dwdr(r, h_inv, dwfac) / r
+            ten = 1.0 + TENSILE_R * (w(r, h_inv, wfac) / w_dx) ** TENSILE_N
+            for d in range(dim):
+                gc[d] += vf * ten * (x[i, d] - x[j, d])
+                for e in range(dim):
+                    gu[d, e] += (u[j, d] - u[i, d]) * vf * (x[i, e] - x[j, e])
+        dr = -coeff * h * h * gc
+        if is_fs[i]:  # keep only the tangential part at the surface, whose normal is -grad C
+            nn = np.sqrt(np.sum(gc * gc))
+            if nn > 0:
+                nv = gc / nn
+                dr -= np.sum(dr * nv) * nv
+        mag = np.sqrt(np.sum(dr * dr))
+        if mag > MAX_SHIFT * dx:
+            dr *= MAX_SHIFT * dx / mag
+        dr_out[i] = dr
+        for d in range(dim):
+            s = 0.0
+            for e in range(dim):
+                s += gu[d, e] * dr[e]
+            du_out[i, d] = s
+
+
+def shift(step, st, fs) -> None:
+    """Move fluid/TWP particles by dr = -A h^2 grad C and correct u by dr . grad u (Xu et al. 2009)."""
+    mv, off = step._moving_rows()
+    dr = np.zeros((st.n, st.dim))
+    du = np.zeros((st.n, st.dim))
+    _shift(st.x, st.u, st.mass, st.rho, fs, mv, off, step.nl.indices, step.h, step.wfac, step.dwfac,
+           step.dx, step.case.scheme.shifting_coefficient, dr, du)
+    st.x[mv] += dr[mv]
+    st.u[mv] += du[mv]
