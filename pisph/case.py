@@ -430,6 +430,9 @@ SCHEMA: dict[str, SectionSpec] = {
                     "or the paper's zero gradient",
                     default="corrector_hydrostatic",
                     choices=("corrector_hydrostatic", "hydrostatic", "zero_gradient")),
+            KeySpec("pressure_gradient", "str", "pressure gradient: the symmetric form of eq. (10), or the "
+                    "difference form, blind to the pressure level (periodic and closed flows)",
+                    default="symmetric", choices=("symmetric", "difference")),
             KeySpec("position_update", "str", "position update", default="centred",
                     choices=("centred", "mps")),
             KeySpec("shifting", "str", "particle shifting", default="none", choices=("none", "lind")),
@@ -564,6 +567,7 @@ class Scheme:
     free_surface: str
     free_surface_threshold: float
     dummy_pressure: str
+    pressure_gradient: str
     position_update: str
     shifting: str
     shifting_coefficient: float

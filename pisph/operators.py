@@ -147,10 +147,13 @@ def viscous_sps_accel(x, u, mass, rho, tau, query, offsets, indices, h, dwfac, n
 
 
 @njit(parallel=True, cache=True)
-def pressure_accel(x, p, mass, rho, lcorr, query, offsets, indices, h, dwfac, corrected, out):
+def pressure_accel(x, p, mass, rho, lcorr, is_fs, query, offsets, indices, h, dwfac, corrected, symmetric,
+                   out):
     """-(grad P / rho)_i by the symmetric form of Wang et al. 2018 eq. (10),
     sum_j M_j (P_i/rho_i^2 + P_j/rho_j^2) grad_i W_ij; with ``corrected`` the gradient is the
     antisymmetrised corrected one 0.5 (L_i + L_j) grad_i W_ij (SPEC 3.2), which keeps momentum exact.
+    ``symmetric`` false: the difference form (1/rho_i) sum_j V_j (P_j - P_i) grad_i W_ij, blind to the
+    pressure level (Cummins & Rudman 1999), for closed and periodic flows.
     """
     dim = x.shape[1]
     h_inv = 1.0 / h
@@ -168,12 +171,17 @@ def pressure_accel(x, p, mass, rho, lcorr, query, offsets, indices, h, dwfac, co
             if r2 >= r2max or r2 < 1e-24:
                 continue
             r = np.sqrt(r2)
-            c = mass[j] * (pi + p[j] / (rho[j] * rho[j])) * dwdr(r, h_inv, dwfac) / r
+            if symmetric:
+                c = mass[j] * (pi + p[j] / (rho[j] * rho[j])) * dwdr(r, h_inv, dwfac) / r
+            else:
+                c = mass[j] / (rho[j] * rho[i]) * (p[j] - p[i]) * dwdr(r, h_inv, dwfac) / r
             if corrected:
+                # the difference form and surface particles keep their own L_i: first-order exact
+                wj = 0.0 if (is_fs[i] or not symmetric) else 0.5
                 for e in range(dim):
                     s = 0.0
                     for d in range(dim):
-                        s += 0.5 * (lcorr[i, e, d] + lcorr[j, e, d]) * (x[i, d] - x[j, d])
+                        s += ((1.0 - wj) * lcorr[i, e, d] + wj * lcorr[j, e, d]) * (x[i, d] - x[j, d])
                     acc[e] -= c * s
             else:
                 for d in range(dim):

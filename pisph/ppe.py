@@ -117,7 +117,7 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, d
                 raw_val[w] = raw_val[p]
         cnt = w - base + 1 if m > 1 else 1
         if diag == 0.0:  # isolated unknown: pin it to zero rather than hand PETSc an empty row
-            raw_val[base] = 1.0
+            raw_val[base] = -1.0  # L-space: +1 in A = -L
             cnt = 1
             bi = 0.0
         nnz[r] = cnt

@@ -39,6 +39,11 @@ class ISPHStep:
         self.sps = case.physics.turbulence == "sps"
         self.correct = case.scheme.kernel_correction
         self.shift = case.scheme.shifting != "none"
+        self.symmetric = case.scheme.pressure_gradient == "symmetric"
+        # the summation density of a full lattice (0.9998 rho0 in 2D, 1.0008 rho0 in 3D, SPEC 1): the
+        # density error and density-invariance source are measured from it, or a resting fluid would
+        # see a uniform spurious source
+        self.lattice_density = lattice_sum(self.dim, d.h_factor)
         self.nl = None
         self.nu_t = None
         self.timings: dict[str, float] = {}
@@ -106,7 +111,8 @@ class ISPHStep:
         wet = np.zeros(st.n)
         operators.density_rate(st.x, st.u, st.mass, st.rho, st.rho0, st.kind, rows, nl.offsets, nl.indices,
                                self.h, self.wfac, self.dwfac, rho_n, sig_n, divr, wet)
-        eps_n = rho_n / st.rho0 - 1.0
+        rho_ref = st.rho0 * self.lattice_density
+        eps_n = rho_n / rho_ref - 1.0
         # 3: SPS stresses from the velocity gradient at r^n
         acc = np.zeros((st.n, self.dim))
         if self.sps:
@@ -187,8 +193,10 @@ class ISPHStep:
             dom.refresh_array(a, n)
         qpos = np.empty(st.n, np.int64)
         qpos[rows] = np.arange(rows.size)
-        rhs = ppe.rhs(case.scheme.ppe_source, dt, st.rho[unknowns], st.rho0[unknowns], sig_s[unknowns],
+        rhs = ppe.rhs(case.scheme.ppe_source, dt, st.rho[unknowns], rho_ref[unknowns], sig_s[unknowns],
                       None if div_s is None else div_s[unknowns], eps_n[unknowns], sig_n[unknowns])
+        if pin >= 0 or n_fs == 0:  # a pure-Neumann problem is solvable only for a mean-free source
+            rhs -= dom.allreduce(float(rhs.sum())) / max(n_glob, 1)
         indptr, cols, vals, b = ppe.assemble(st.x, st.mass, st.rho, col, off, fix, rhs, unknowns,
                                              qpos[unknowns], nl, self.h, self.dwfac, self.eta2, row_start)
         t0 = self._tic("ppe_assembly", t0)
@@ -210,8 +218,8 @@ class ISPHStep:
 
         # 8: corrector
         acc_p = np.zeros((st.n, self.dim))
-        operators.pressure_accel(st.x, st.p, st.mass, st.rho, self.lcorr, mv, mv_off, nl.indices, self.h,
-                                 self.dwfac, self.correct, acc_p)
+        operators.pressure_accel(st.x, st.p, st.mass, st.rho, self.lcorr, fs, mv, mv_off, nl.indices, self.h,
+                                 self.dwfac, self.correct, self.symmetric, acc_p)
         u_star = st.u[mv].copy()
         st.u[mv] = u_star + dt * acc_p[mv]
         if case.scheme.position_update == "centred":  # Shao & Lo 2003
@@ -244,6 +252,17 @@ class ISPHStep:
         info.umax = umax
         self._tic("correction", t0)
         return info
+
+
+def lattice_sum(dim: int, h_factor: float) -> float:
+    """sum_j dx^d W_ij over a full lattice, per unit rho0."""
+    h = h_factor
+    r = np.arange(-3, 4)
+    pts = np.stack(np.meshgrid(*([r] * dim), indexing="ij"), axis=-1).reshape(-1, dim)
+    wfac, _ = factors(dim, h)
+    from .kernel import w_array
+
+    return float(np.sum(w_array(np.linalg.norm(pts, axis=1).astype(float), h, dim)))
 
 
 def divergence_from_sig(sig, rho0, rho):
