@@ -57,3 +57,4 @@ def dwdr_array(r, h, dim):
     for k in range(r.size):
         out[k] = dwdr(r[k], 1.0 / h, dwfac)
     return out
+

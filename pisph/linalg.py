@@ -103,11 +103,18 @@ class PressureSolver:
         reason = self.ksp.getConvergedReason()
         its = self.ksp.getIterationNumber()
         res = self.ksp.getResidualNorm()
+        # the preconditioned residual can look converged while the true one is not (near-singular
+        # operators, BiCGStab breakdown): check the real thing, it costs one mat-vec
+        r = bv.duplicate()
+        A.mult(xv, r)
+        r.aypx(-1.0, bv)
+        true_res = r.norm() / max(bv.norm(), 1e-300)
+        r.destroy()
         x = xv.getArray().copy()
         A.destroy()
         bv.destroy()
         xv.destroy()
-        info = SolveInfo(its, float(res), int(reason), t1 - t0, t2 - t1, n_global)
+        info = SolveInfo(its, float(true_res), int(reason), t1 - t0, t2 - t1, n_global)
         if reason < 0:
             names = {v: k for k, v in vars(PETSc.KSP.ConvergedReason).items() if isinstance(v, int)}
             raise SolverError(f"PPE solve diverged: reason {names.get(reason, reason)} ({reason}) after "

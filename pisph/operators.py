@@ -53,10 +53,32 @@ def density_rate(x, u, mass, rho, rho0, kind, query, offsets, indices, h, wfac, 
         wet_out[i] = s_wet
 
 
+@njit(cache=True)
+def min_eig_sym(a):
+    """Smallest eigenvalue of a symmetric 2x2 or 3x3 matrix, in closed form (Smith 1961)."""
+    if a.shape[0] == 2:
+        m = 0.5 * (a[0, 0] + a[1, 1])
+        d = 0.5 * (a[0, 0] - a[1, 1])
+        return m - np.sqrt(d * d + a[0, 1] * a[0, 1])
+    q = (a[0, 0] + a[1, 1] + a[2, 2]) / 3.0
+    p1 = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
+    p2 = (a[0, 0] - q) ** 2 + (a[1, 1] - q) ** 2 + (a[2, 2] - q) ** 2 + 2.0 * p1
+    if p2 <= 1e-30:
+        return q
+    p = np.sqrt(p2 / 6.0)
+    b = (a - q * np.eye(3)) / p
+    r = 0.5 * np.linalg.det(b)
+    r = min(1.0, max(-1.0, r))
+    phi = np.arccos(r) / 3.0
+    return q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+
+
 @njit(parallel=True, cache=True)
-def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, out):
+def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, skip, out, lam_out):
     """CISPH kernel-gradient correction L_i = M_i^-1, M_i = sum_j V_j grad_i W_ij (x) (r_j - r_i)
     (Bonet & Lok 1999; Khayyer, Gotoh & Shao 2008). L = I where M_i is near-singular (truncated support).
+    Neighbours with ``skip[j]`` are left out. ``lam_out``: the smallest eigenvalue of the symmetric part
+    of M_i, ~1 inside the fluid and ~0.5 or less where the support is truncated (Marrone et al. 2010).
     """
     dim = x.shape[1]
     h_inv = 1.0 / h
@@ -66,6 +88,8 @@ def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, 
         m = np.zeros((dim, dim))
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
+            if skip[j]:
+                continue
             r2 = 0.0
             for d in range(dim):
                 t = x[i, d] - x[j, d]
@@ -77,6 +101,7 @@ def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, 
             for p in range(dim):
                 for q in range(dim):
                     m[p, q] -= f * (x[i, p] - x[j, p]) * (x[i, q] - x[j, q])
+        lam_out[i] = min_eig_sym(0.5 * (m + m.T))
         det = np.linalg.det(m)
         if abs(det) < det_min:
             out[i] = np.eye(dim)

@@ -101,7 +101,11 @@ class Simulation:
         self.next_output += self.case.output.every
 
     def checkpoint(self, st=None) -> Path:
-        st = st or self.state
+        """Write ``st`` (default: the live state, after a neighbour rebuild, which a restart repeats, so
+        that a serial restart continues bit-for-bit)."""
+        if st is None:
+            st = self.state
+            self.stepper.rebuild(st)
         st.extra["snap_index"] = self.snapshots.index
         st.extra["next_output"] = self.next_output
         st.extra["next_checkpoint"] = self.next_checkpoint
@@ -150,7 +154,6 @@ class Simulation:
                 self._output()
             if st.t >= self.next_checkpoint - 1e-12:
                 self.next_checkpoint += case.output.checkpoint_every
-                self.stepper.rebuild(st)  # a restart rebuilds here too: bit-for-bit continuation
                 self.checkpoint()
         wall = time.perf_counter() - t_wall0
         if self.write_output:

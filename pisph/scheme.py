@@ -11,9 +11,25 @@ import numpy as np
 
 from . import freesurface, kinds, neighbours, operators, ppe, shifting, timestep, viscosity
 from .diagnostics import SimulationError, check_finite, check_inside
-from .kernel import factors
+from .kernel import factors, w_array
 
 SKIN = 0.25  # Verlet skin in units of dx: lists are rebuilt when a particle moved more than half of it
+
+
+@dataclass
+class Work:
+    """Per-step scratch arrays, indexed by particle."""
+
+    rho_n: np.ndarray  # summation density at r^n
+    sig_n: np.ndarray  # HS rate at r^n (SPEC 3.5)
+    eps_n: np.ndarray  # density error at r^n
+    sig_s: np.ndarray  # HS rate at r*
+    div_s: np.ndarray | None  # velocity divergence at r* (divergence-free source only)
+    divr: np.ndarray  # div r at r*
+    wet: np.ndarray  # fluid part of the summation density at r*
+    x_n: np.ndarray  # r^n of the moving particles
+    u_n: np.ndarray  # u^n of the moving particles
+    x_star: np.ndarray  # r* of the moving particles
 
 
 @dataclass
@@ -93,27 +109,46 @@ class ISPHStep:
 
     # -- one step -------------------------------------------------------------------------------
     def step(self, st) -> StepInfo:
-        info = StepInfo()
+        """One projection step: SPEC 2.2 steps 0-8 and 12."""
         self.rebuilds = 0
-        dt, case, dom = st.dt, self.case, self.domain
+        dt = st.dt
         t0 = time.perf_counter()
+        self._maybe_rebuild(st)
+        t0 = self._tic("neighbours", t0)
+        wk = self._predict(st, dt)
+        t0 = self._tic("forces", t0)
+        if self._maybe_rebuild(st):
+            wk.x_n += st.x[self.moving] - wk.x_star  # periodic wrapping moves r^n with r*
+        t0 = self._tic("neighbours", t0)
+        self._density_at_star(st, wk)
+        t0 = self._tic("forces", t0)
+        fs, n_fs, pin = self._free_surface(st, wk)
+        sinfo, n_glob = self._pressure(st, wk, fs, n_fs, pin, dt)
+        t0 = time.perf_counter()
+        self._correct(st, wk, fs, dt)
+        info = self._finish(st, wk, dt)
+        info.iterations, info.residual, info.n_unknowns = sinfo.iterations, sinfo.residual, n_glob
+        info.n_surface, info.rebuilds = n_fs, self.rebuilds
+        self._tic("correction", t0)
+        return info
+
+    def _maybe_rebuild(self, st) -> bool:
         if neighbours.max_displacement(self.nl, st.x) > 0.5 * SKIN * self.dx:
             self.rebuild(st)
-        t0 = self._tic("neighbours", t0)
-        nl, n = self.nl, st.n_owned
+            return True
+        return False
+
+    def _predict(self, st, dt) -> Work:
+        """Steps 1-4: density and ECS inputs at r^n, SPS stresses, viscous predictor u*, r*."""
+        nl, n, dom, case = self.nl, st.n_owned, self.domain, self.case
         mv, mv_off = self._moving_rows()
         rows = self.rows
-
-        # 1-2: density and ECS inputs at r^n
         rho_n = st.rho.copy()
         sig_n = np.zeros(st.n)
-        divr = np.zeros(st.n)
-        wet = np.zeros(st.n)
+        scratch = np.zeros(st.n)
         operators.density_rate(st.x, st.u, st.mass, st.rho, st.rho0, st.kind, rows, nl.offsets, nl.indices,
-                               self.h, self.wfac, self.dwfac, rho_n, sig_n, divr, wet)
-        rho_ref = st.rho0 * self.lattice_density
-        eps_n = rho_n / rho_ref - 1.0
-        # 3: SPS stresses from the velocity gradient at r^n
+                               self.h, self.wfac, self.dwfac, rho_n, sig_n, scratch, scratch.copy())
+        eps_n = rho_n / (st.rho0 * self.lattice_density) - 1.0
         acc = np.zeros((st.n, self.dim))
         if self.sps:
             grad = np.zeros((st.n, self.dim, self.dim))
@@ -125,66 +160,70 @@ class ISPHStep:
             dom.refresh_array(self.tau, n)
         operators.viscous_sps_accel(st.x, st.u, st.mass, st.rho, self.tau, mv, mv_off, nl.indices, self.h,
                                     self.dwfac, case.physics.nu, self.eta2, self.sps, acc)
-        # 4: predictor (fluid and TWP only)
         x_n = st.x[mv].copy()
         u_n = st.u[mv].copy()
         st.u[mv] = u_n + dt * (acc[mv] + self.accel)
         st.x[mv] = x_n + dt * st.u[mv]
         dom.refresh(st, ("x", "u"))
-        t0 = self._tic("forces", t0)
+        return Work(rho_n, sig_n, eps_n, None, None, None, None, x_n, u_n, st.x[mv].copy())
 
-        # 5: neighbours and density at r*
-        if neighbours.max_displacement(self.nl, st.x) > 0.5 * SKIN * self.dx:
-            before = st.x[mv].copy()
-            self.rebuild(st)
-            x_n += st.x[mv] - before  # periodic wrapping moves r^n with r*
-            nl = self.nl
-            rows = self.rows
-            mv, mv_off = self._moving_rows()
-        t0 = self._tic("neighbours", t0)
+    def _density_at_star(self, st, wk: Work) -> None:
+        """Step 5: summation density, HS rate, div r and the correction matrix at r*."""
+        nl, n, dom, case = self.nl, st.n_owned, self.domain, self.case
+        rows = self.rows
         rho_s = st.rho.copy()
-        sig_s = np.zeros(st.n)
+        wk.sig_s, wk.divr, wk.wet = np.zeros(st.n), np.zeros(st.n), np.zeros(st.n)
         operators.density_rate(st.x, st.u, st.mass, st.rho, st.rho0, st.kind, rows, nl.offsets, nl.indices,
-                               self.h, self.wfac, self.dwfac, rho_s, sig_s, divr, wet)
+                               self.h, self.wfac, self.dwfac, rho_s, wk.sig_s, wk.divr, wk.wet)
         st.rho[rows] = rho_s[rows]
         dom.refresh(st, ("rho",))
         if self.correct:
             operators.correction_matrix(st.x, st.mass, st.rho, rows, nl.offsets, nl.indices, self.h,
-                                        self.dwfac, 1e-3, self.lcorr)
+                                        self.dwfac, 1e-3, np.zeros(st.n, np.bool_), self.lcorr, np.ones(st.n))
             dom.refresh_array(self.lcorr, n)
-        div_s = None
         if case.scheme.ppe_source == "divergence_free":
-            div_s = np.zeros(st.n)
             if self.correct:
+                wk.div_s = np.zeros(st.n)
                 operators.corrected_divergence(st.x, st.u, st.mass, st.rho, self.lcorr, rows, nl.offsets,
-                                               nl.indices, self.h, self.dwfac, div_s)
+                                               nl.indices, self.h, self.dwfac, wk.div_s)
             else:
-                div_s = divergence_from_sig(sig_s, st.rho0, st.rho)
-        t0 = self._tic("forces", t0)
+                wk.div_s = divergence_from_sig(wk.sig_s, st.rho0, st.rho)
 
-        # 6-7: free surface, unknowns, PPE
+    def _free_surface(self, st, wk: Work):
+        """Step 6: Dirichlet particles. Fluid by the case's criterion; a wall particle only when dry or at
+        the water line (``freesurface.waterline_walls``): under a thin film or a jet it must push back.
+        Without any, one pressure is pinned (periodic and closed boxes)."""
+        nl, n, dom, case = self.nl, st.n_owned, self.domain, self.case
+        rows, mv = self.rows, self.moving
         fs = freesurface.flags(case.scheme.free_surface, case.scheme.free_surface_threshold, rows,
-                               st.rho, st.rho0, divr, st.n)
-        # a wall particle is Dirichlet only when dry: under a thin film it must still push back
-        solid = self.solid
-        fs[solid] = wet[solid] <= 0.0
-        n_fs = dom.allreduce(int(np.count_nonzero(fs[:n])))
+                               st.rho, st.rho0, wk.divr, st.n)
+        fs[self.solid] = wk.wet[self.solid] <= 0.0
+        if np.any(self.g != 0):
+            dom.refresh_array(fs, n)
+            ghat = self.g / np.linalg.norm(self.g)
+            freesurface.waterline_walls(st.x, st.u, st.kind, fs, ghat, rows, nl.offsets, nl.indices, self.h,
+                                        fs)
+        n_fs = dom.allreduce(int(np.count_nonzero(fs[mv])))
         pin = -1
-        if n_fs == 0:  # no free surface (periodic or closed): pin one pressure, the lowest global id
-            cand = rows[kinds.mask(st.kind[rows], kinds.MOVING)]
-            gmin = dom.allreduce(int(st.gid[cand].min(initial=np.iinfo(np.int64).max)), "min")
-            mine = cand[st.gid[cand] == gmin]
+        if n_fs == 0:  # the lowest global id, so that every rank count pins the same particle
+            gmin = dom.allreduce(int(st.gid[mv].min(initial=np.iinfo(np.int64).max)), "min")
+            mine = mv[st.gid[mv] == gmin]
             if mine.size:
                 pin = int(mine[0])
                 fs[pin] = True
+        return fs, n_fs, pin
+
+    def _pressure(self, st, wk: Work, fs, n_fs, pin, dt):
+        """Step 7: number the unknowns, fold the dummies, assemble and solve; P on every particle."""
+        nl, n, dom, case = self.nl, st.n_owned, self.domain, self.case
+        t0 = time.perf_counter()
         col, unknowns = ppe.number_unknowns(st.kind, fs, n, 0)
-        n_loc = unknowns.size
-        row_start = dom.exscan(n_loc)
+        row_start = dom.exscan(unknowns.size)
         col[unknowns] += row_start
-        n_glob = dom.allreduce(n_loc)
+        n_glob = dom.allreduce(unknowns.size)
         dom.refresh_array(col, n)
         off = np.zeros(st.n)
-        fix = np.zeros(st.n)  # Dirichlet values: 0 at the free surface
+        fix = np.zeros(st.n)  # Dirichlet values: 0 at the free surface, the last value at a pin
         if pin >= 0:
             fix[pin] = st.p[pin]
         ppe.fold_dummies(st.kind, st.x, st.rho0, self.parent, col, off, fix, self.g,
@@ -192,77 +231,73 @@ class ISPHStep:
         for a in (col, off, fix):
             dom.refresh_array(a, n)
         qpos = np.empty(st.n, np.int64)
-        qpos[rows] = np.arange(rows.size)
-        rhs = ppe.rhs(case.scheme.ppe_source, dt, st.rho[unknowns], rho_ref[unknowns], sig_s[unknowns],
-                      None if div_s is None else div_s[unknowns], eps_n[unknowns], sig_n[unknowns])
+        qpos[self.rows] = np.arange(self.rows.size)
+        u = unknowns
+        rho_ref = st.rho0[u] * self.lattice_density
+        rhs = ppe.rhs(case.scheme.ppe_source, dt, st.rho[u], rho_ref, wk.sig_s[u],
+                      None if wk.div_s is None else wk.div_s[u], wk.eps_n[u], wk.sig_n[u])
         if pin >= 0 or n_fs == 0:  # a pure-Neumann problem is solvable only for a mean-free source
             rhs -= dom.allreduce(float(rhs.sum())) / max(n_glob, 1)
-        indptr, cols, vals, b = ppe.assemble(st.x, st.mass, st.rho, col, off, fix, rhs, unknowns,
-                                             qpos[unknowns], nl, self.h, self.dwfac, self.eta2, row_start)
-        t0 = self._tic("ppe_assembly", t0)
-        sol, sinfo = self.solver.solve(indptr, cols, vals, b, st.p[unknowns], n_glob, row_start)
+        indptr, cols, vals, b = ppe.assemble(st.x, st.mass, st.rho, col, off, fix, rhs, u, qpos[u], nl,
+                                             self.h, self.dwfac, self.eta2, row_start)
+        self._tic("ppe_assembly", t0)
+        sol, sinfo = self.solver.solve(indptr, cols, vals, b, st.p[u], n_glob, row_start)
         self.timings["petsc_setup"] = self.timings.get("petsc_setup", 0.0) + sinfo.setup_s
         self.timings["petsc_solve"] = self.timings.get("petsc_solve", 0.0) + sinfo.solve_s
-        t0 = time.perf_counter()
-        p_full = np.zeros(st.n)
-        known = col[: n] < 0
-        p_full[:n] = fix[:n]
-        own_cols = col[:n][~known] - row_start
-        p_full[:n][~known] = sol[own_cols] + off[:n][~known]
-        st.p[:n] = p_full[:n]
+        known = col[:n] < 0
+        p_own = fix[:n].copy()
+        p_own[~known] = sol[col[:n][~known] - row_start] + off[:n][~known]
+        st.p[:n] = p_own
         if case.scheme.dummy_pressure == "corrector_hydrostatic":
             dd = self.dummies[self.dummies < n]
             w = self.parent[dd]
             st.p[dd] = st.p[w] + st.rho0[dd] * ((st.x[dd] - st.x[w]) @ self.g)
         dom.refresh(st, ("p",))
+        return sinfo, n_glob
 
-        # 8: corrector
+    def _correct(self, st, wk: Work, fs, dt) -> None:
+        """Step 8 (and 10): u^{n+1} = u* - dt grad P / rho, then the position update and shifting."""
+        nl, case = self.nl, self.case
+        mv, mv_off = self._moving_rows()
         acc_p = np.zeros((st.n, self.dim))
         operators.pressure_accel(st.x, st.p, st.mass, st.rho, self.lcorr, fs, mv, mv_off, nl.indices, self.h,
                                  self.dwfac, self.correct, self.symmetric, acc_p)
-        u_star = st.u[mv].copy()
-        st.u[mv] = u_star + dt * acc_p[mv]
+        st.u[mv] = st.u[mv] + dt * acc_p[mv]
         if case.scheme.position_update == "centred":  # Shao & Lo 2003
-            st.x[mv] = x_n + 0.5 * dt * (u_n + st.u[mv])
+            st.x[mv] = wk.x_n + 0.5 * dt * (wk.u_n + st.u[mv])
         else:  # MPS-style, first order
-            st.x[mv] = x_n + dt * st.u[mv]
+            st.x[mv] = wk.x_n + dt * st.u[mv]
         if self.shift:
-            dom.refresh(st, ("x", "u"))
+            self.domain.refresh(st, ("x", "u"))
             shifting.shift(self, st, fs)
-        t0 = self._tic("correction", t0)
 
-        # guards, diagnostics, next dt
+    def _finish(self, st, wk: Work, dt) -> StepInfo:
+        """Guards and the next dt (step 12)."""
+        dom, case, mv = self.domain, self.case, self.moving
         st.t += dt
         st.step += 1
         check_finite(st, mv)
         check_inside(st, dom, 0.5 * self.dx)
         dom.refresh(st, ("x", "u"))
         umax = dom.allreduce(float(np.sqrt(np.max(np.sum(st.u[mv] ** 2, axis=1), initial=0.0))), "max")
-        amax = dom.allreduce(float(np.sqrt(np.max(np.sum((st.u[mv] - u_n) ** 2, axis=1), initial=0.0)))
+        amax = dom.allreduce(float(np.sqrt(np.max(np.sum((st.u[mv] - wk.u_n) ** 2, axis=1), initial=0.0)))
                              / dt, "max")
         nu_t = dom.allreduce(float(self.nu_t.max(initial=0.0)), "max") if self.sps else 0.0
-        nu_max = case.physics.nu + nu_t
-        st.dt = timestep.next_dt(case.time, self.dx, self.h, umax, nu_max, amax, dt)
+        st.dt = timestep.next_dt(case.time, self.dx, self.h, umax, case.physics.nu + nu_t, amax, dt)
         if st.dt < case.time.dt_min:
             raise SimulationError(f"time step {st.dt:.3e} s fell below dt_min = {case.time.dt_min:.3e} s at "
                                   f"step {st.step}, t = {st.t:.6g} s (max |u| = {umax:.3g} m/s, "
                                   f"max |a| = {amax:.3g} m/s^2): the run is unstable")
-        info.iterations, info.residual, info.n_unknowns = sinfo.iterations, sinfo.residual, n_glob
-        info.n_surface, info.rebuilds = n_fs, self.rebuilds
+        info = StepInfo()
         info.umax = umax
-        self._tic("correction", t0)
         return info
 
 
 def lattice_sum(dim: int, h_factor: float) -> float:
     """sum_j dx^d W_ij over a full lattice, per unit rho0."""
-    h = h_factor
     r = np.arange(-3, 4)
     pts = np.stack(np.meshgrid(*([r] * dim), indexing="ij"), axis=-1).reshape(-1, dim)
-    wfac, _ = factors(dim, h)
-    from .kernel import w_array
-
-    return float(np.sum(w_array(np.linalg.norm(pts, axis=1).astype(float), h, dim)))
+    return float(np.sum(w_array(np.linalg.norm(pts, axis=1).astype(float), h_factor, dim)))
 
 
 def divergence_from_sig(sig, rho0, rho):

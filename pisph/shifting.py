@@ -1,4 +1,5 @@
-"""Optional particle shifting, Lind et al. (2012) Fickian form (SPEC 8). Off in paper-faithful mode."""
+"""Optional particle shifting: the Fickian form of Lind et al. (2012) with the velocity-scaled diffusion
+coefficient of Skillen et al. (2013), D = A h |u| dt (SPEC 8). Off in paper-faithful mode."""
 
 import numpy as np
 from numba import njit, prange
@@ -10,7 +11,7 @@ MAX_SHIFT = 0.1  # cap per step, in units of dx
 
 
 @njit(parallel=True, cache=True)
-def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, coeff, dr_out, du_out):
+def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, coeff, dt, dr_out, du_out):
     dim = x.shape[1]
     h_inv = 1.0 / h
     r2max = 4.0 * h * h
@@ -34,7 +35,10 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
                 gc[d] += vf * ten * (x[i, d] - x[j, d])
                 for e in range(dim):
                     gu[d, e] += (u[j, d] - u[i, d]) * vf * (x[i, e] - x[j, e])
-        dr = -coeff * h * h * gc
+        umag = 0.0
+        for d in range(dim):
+            umag += u[i, d] * u[i, d]
+        dr = -coeff * h * np.sqrt(umag) * dt * gc
         if is_fs[i]:  # keep only the tangential part at the surface, whose normal is -grad C
             nn = np.sqrt(np.sum(gc * gc))
             if nn > 0:
@@ -52,11 +56,11 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
 
 
 def shift(step, st, fs) -> None:
-    """Move fluid/TWP particles by dr = -A h^2 grad C and correct u by dr . grad u (Xu et al. 2009)."""
+    """Move fluid/TWP particles by dr = -A h |u| dt grad C and correct u by dr . grad u (Xu et al. 2009)."""
     mv, off = step._moving_rows()
     dr = np.zeros((st.n, st.dim))
     du = np.zeros((st.n, st.dim))
     _shift(st.x, st.u, st.mass, st.rho, fs, mv, off, step.nl.indices, step.h, step.wfac, step.dwfac,
-           step.dx, step.case.scheme.shifting_coefficient, dr, du)
+           step.dx, step.case.scheme.shifting_coefficient, st.dt, dr, du)
     st.x[mv] += dr[mv]
     st.u[mv] += du[mv]

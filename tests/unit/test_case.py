@@ -361,11 +361,11 @@ def test_quick_keys_are_validated_even_without_quick(tmp_path):
 
 def test_cli_overrides_apply_after_quick(tmp_path):
     p = write(tmp_path, quick_case())
-    c = load_case(p, quick=True, overrides=["time.t_end=0.5", "scheme.shifting=lind",
+    c = load_case(p, quick=True, overrides=["time.t_end=0.5", "scheme.shifting=fickian",
                                             "output.fields=['x','p']", "solver.petsc.ksp_monitor=true",
                                             "physics.gravity = [0, -1]"])
     assert (c.time.t_end, c.discretisation.dx) == (0.5, 0.05)
-    assert c.scheme.shifting == "lind"  # bare string fallback
+    assert c.scheme.shifting == "fickian"  # bare string fallback
     assert c.output.fields == ("x", "p")
     assert c.solver.petsc == (("ksp_monitor", "true"),)
     assert c.physics.gravity == (0.0, -1.0)
@@ -423,7 +423,7 @@ def rich_case() -> dict:
     data["case"]["description"] = 'A "tank"\twith\nnewlines, \\ backslashes, unicode \u00e9\u4e2d and \x7f'
     data["geometry"]["height"] = 0.9
     data["physics"] = {"gravity": [0.1, 0, -9.81], "body_force": [1e-3, 2.5e10, 0], "turbulence": "sps"}
-    data["scheme"] = {"free_surface": "div_r", "shifting": "lind", "kernel_correction": True}
+    data["scheme"] = {"free_surface": "div_r", "shifting": "fickian", "kernel_correction": True}
     data["time"].update(dt_max=math.inf, dt_min=1e-12, velocity_scale=0.1)
     data["solver"] = {"petsc": {"ksp_monitor": True, "x": 1e-300, "y": "a b", "z": -3}}
     data["output"] = {"probes": [[0.1, 0.2, 0.3]], "fields": ["x", "normal", "parent_gid"], "dir": "r/ü"}
@@ -480,7 +480,8 @@ _scalars = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
     st.booleans(),
     st.text(max_size=12),
-    st.sampled_from(["tank", "dam_break", "channel", "periodic_box", "div_r", "density", "sps", "x", "lind"]),
+    st.sampled_from(["tank", "dam_break", "channel", "periodic_box", "div_r", "density", "sps", "x",
+                     "fickian"]),
     st.sampled_from([0, 1, 2, 3, -1, 0.0, 0.5, 1e-9, 1e300, -0.0]),
 )
 _values = st.recursive(

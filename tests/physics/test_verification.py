@@ -1,0 +1,148 @@
+"""Verification cases of the serial core at their --quick resolution (cases/*.toml).
+
+Each test runs a shipped case and compares with an analytic solution or a reference data set. Where the
+solver does not yet meet the issue's tolerance, a strict xfail states the gap (it fails loudly as soon
+as the gap closes, so the marker cannot go stale).
+"""
+
+import numpy as np
+import pytest
+
+from .runs import fluid, read_curve, simulation
+
+G = 9.81
+
+
+def run_tank(name, tmp_path):
+    sim = simulation(name, tmp_path)
+    st = sim.state
+    fl = fluid(st)
+    x0 = st.x[fl].copy()
+    while st.t < sim.case.time.t_end - 1e-12:
+        sim.stepper.step(st)
+    H = sim.scene.info["water_depth"]
+    rho0 = sim.case.physics.rho0
+    p_ref = rho0 * G * (H - st.x[fl, -1])
+    err = np.sqrt(np.mean((st.p[fl] - p_ref) ** 2)) / (rho0 * G * H)
+    disp = np.linalg.norm(st.x[fl] - x0, axis=1) / sim.case.discretisation.dx
+    return st, err, disp
+
+
+@pytest.mark.parametrize("name", ["hydrostatic_2d", "hydrostatic_3d"])
+def test_hydrostatic_pressure(name, tmp_path):
+    """After 1 s the pressure is rho g (H - z) within 2 % of rho g H (relative L2), with no blow-up."""
+    st, err, disp = run_tank(name, tmp_path)
+    assert st.t == pytest.approx(1.0, abs=1e-9)
+    assert err < 0.02, f"pressure error {err:.4f} of rho g H"
+    assert np.all(np.isfinite(disp))
+
+
+@pytest.mark.xfail(strict=True, reason="known gap: a circulation at the wall/free-surface corners moves "
+                   "particles by ~2 dx in 2D (and the 3D tank sloshes) within 1 s; target 0.5 dx")
+@pytest.mark.parametrize("name", ["hydrostatic_2d"])
+def test_hydrostatic_particles_stay(name, tmp_path):
+    _, _, disp = run_tank(name, tmp_path)
+    assert disp.max() < 0.5
+
+
+def surge_front(name, tmp_path, column_key="column_width"):
+    """Surge front Z/L against T = t sqrt(2 g / L), sampled every step."""
+    sim = simulation(name, tmp_path)
+    st = sim.state
+    L = sim.scene.info[column_key]
+    T, Z = [0.0], [st.x[fluid(st), 0].max() / L]
+    while st.t < sim.case.time.t_end - 1e-12:
+        sim.stepper.step(st)
+        T.append(st.t * np.sqrt(2 * G / L))
+        Z.append(st.x[fluid(st), 0].max() / L)
+    return np.array(T), np.array(Z)
+
+
+def front_errors(T, Z, ref, t_max):
+    ref = ref[(ref[:, 0] > 0) & (ref[:, 0] <= t_max)]
+    assert T[-1] >= ref[-1, 0], "the run ended before the last reference point"
+    return ref[:, 0], np.interp(ref[:, 0], T, Z) / ref[:, 1] - 1.0
+
+
+@pytest.fixture(scope="module")
+def koshizuka(tmp_path_factory):
+    return surge_front("dam_break_2d", tmp_path_factory.mktemp("db"))
+
+
+def test_dam_break_front_matches_mps(koshizuka):
+    """Koshizuka & Oka's own MPS run solves the same incompressible problem: agree within 7.5 % up to
+    T = 2.5 at the quick resolution (L/20; 2.6 % at L/33), a margin of the order of the spread between two
+    digitisations of the same curves (~7 %, shared/data/README.md)."""
+    T, Z = koshizuka
+    _, rel = front_errors(T, Z, read_curve("koshizuka_oka_1996_mps.csv"), 2.5)
+    assert np.max(np.abs(rel)) < 0.075, rel
+
+
+def test_dam_break_front_experiment_early(koshizuka):
+    """The experiment up to T = 1.6: within 10 %; up to T = 2.5: within 15 %."""
+    T, Z = koshizuka
+    ref = read_curve("koshizuka_oka_1996_exp.csv")
+    _, rel = front_errors(T, Z, ref, 1.6)
+    assert np.max(np.abs(rel)) < 0.10, rel
+    _, rel = front_errors(T, Z, ref, 2.5)
+    assert np.max(np.abs(rel)) < 0.15, rel
+
+
+@pytest.mark.xfail(strict=True, reason="known gap: the front runs 10-13 % ahead of the experiment for "
+                   "T > 1.9 (as the MPS run of the same paper does); target 10 % up to T = 2.5")
+def test_dam_break_front_experiment_10pc(koshizuka):
+    T, Z = koshizuka
+    _, rel = front_errors(T, Z, read_curve("koshizuka_oka_1996_exp.csv"), 2.5)
+    assert np.max(np.abs(rel)) < 0.10, rel
+
+
+def test_martin_moyce_front(tmp_path):
+    """Martin & Moyce (1952), a = 2.25 in: within 20 % up to T = 2.5; the early lead is the gate-opening
+    time of the experiment, which the simulation does not have."""
+    T, Z = surge_front("martin_moyce_2d", tmp_path)
+    _, rel = front_errors(T, Z, read_curve("martin_moyce_1952_a2.25in.csv"), 2.5)
+    assert np.max(np.abs(rel)) < 0.20, rel
+
+
+def poiseuille_series(y, t, H, F, nu, terms=60):
+    """Morris, Fox & Zhu (1997) eq. (21): start-up of plane Poiseuille flow."""
+    u = F / (2 * nu) * y * (H - y)
+    for k in range(terms):
+        m = 2 * k + 1
+        u -= 4 * F * H * H / (nu * np.pi**3 * m**3) * np.sin(np.pi * y * m / H) * np.exp(
+            -(m * m) * np.pi**2 * nu * t / H**2)
+    return u
+
+
+def test_poiseuille(tmp_path):
+    """Transient within 5 % (relative L2, t > 0.1 s) of the series, steady profile within 3 %."""
+    sim = simulation("poiseuille_2d", tmp_path)
+    st, case = sim.state, sim.case
+    fl = fluid(st)
+    H, F, nu = sim.scene.info["height"], case.physics.body_force[0], case.physics.nu
+    worst = 0.0
+    while st.t < case.time.t_end - 1e-12:
+        sim.stepper.step(st)
+        ue = poiseuille_series(st.x[fl, 1], st.t, H, F, nu)
+        err = np.sqrt(np.mean((st.u[fl, 0] - ue) ** 2) / np.mean(ue**2))
+        if st.t > 0.1:
+            worst = max(worst, err)
+    assert worst < 0.05
+    steady = F / (2 * nu) * st.x[fl, 1] * (H - st.x[fl, 1])
+    assert np.sqrt(np.mean((st.u[fl, 0] - steady) ** 2) / np.mean(steady**2)) < 0.03
+
+
+def test_taylor_green(tmp_path):
+    """Velocity amplitude (projection on the initial mode) within 5 % of exp(-2 nu k^2 t) on [0, 1]."""
+    sim = simulation("taylor_green_2d", tmp_path)
+    st, case = sim.state, sim.case
+    n, k = st.n_owned, 2 * np.pi / sim.scene.info["length"]
+    worst = 0.0
+    while st.t < case.time.t_end - 1e-12:
+        sim.stepper.step(st)
+        x, u = st.x[:n], st.u[:n]
+        ex = -np.cos(k * x[:, 0]) * np.sin(k * x[:, 1])
+        ey = np.sin(k * x[:, 0]) * np.cos(k * x[:, 1])
+        amp = np.sum(u[:, 0] * ex + u[:, 1] * ey) / np.sum(ex * ex + ey * ey)
+        worst = max(worst, abs(amp / np.exp(-2 * case.physics.nu * k * k * st.t) - 1))
+    assert worst < 0.05, worst

@@ -1,0 +1,77 @@
+"""The run loop's promises: guards stop with a message and a checkpoint, outputs are never overwritten
+silently, bad input exits with code 2, and a serial restart continues bit-for-bit."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pisph import kinds
+from pisph.case import load_case
+from pisph.io.checkpoint import read_checkpoint
+from pisph.runner import RunFailed, Simulation
+
+CASES = Path(__file__).resolve().parents[2] / "cases"
+
+
+def sim_for(tmp_path, *overrides, write_output=True, restart=None, overwrite=True):
+    case = load_case(CASES / "dam_break_2d.toml", quick=True,
+                     overrides=[f"output.dir={str(tmp_path / 'run')!r}", "output.log_every=1000", *overrides])
+    return Simulation(case, overwrite=overwrite, quiet=True, write_output=write_output, restart=restart)
+
+
+def test_particle_leaving_stops_with_checkpoint(tmp_path):
+    sim = sim_for(tmp_path)
+    st = sim.state
+    i = np.flatnonzero(st.kind == kinds.FLUID)[0]
+    st.u[i] = (0.0, 1.0e4)  # leaves through the open top in the first step
+    with pytest.raises(RunFailed) as err:
+        sim.run(max_steps=5)
+    msg = str(err.value)
+    assert "left the domain" in msg and f"ids {st.gid[i]}" in msg and "t =" in msg
+    good, _ = read_checkpoint(tmp_path / "run")
+    assert good.step == 0 and np.all(np.isfinite(good.x))
+
+
+def test_restart_is_bit_for_bit(tmp_path):
+    a = sim_for(tmp_path)
+    a.run(max_steps=8)  # ends with a checkpoint at step 8
+    a.run(max_steps=6)
+    b = sim_for(tmp_path, restart=str(tmp_path / "run" / "checkpoints" / "ckpt_00000008.h5"))
+    assert b.state.step == 8
+    b.run(max_steps=6)
+    n = a.state.n_owned
+    for name in ("x", "u", "p", "rho"):
+        assert np.array_equal(getattr(a.state, name)[:n], getattr(b.state, name)[:n]), name
+    assert a.state.t == b.state.t and a.state.dt == b.state.dt
+
+
+def cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "pisph.cli", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=600)
+
+
+def test_bad_case_exits_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text((CASES / "dam_break_2d.toml").read_text().replace("cfl = 0.25", "cfl = 3.0"))
+    r = cli("check", str(bad), cwd=tmp_path)
+    assert r.returncode == 2
+    assert "bad.toml" in r.stderr and "time.cfl" in r.stderr and "0 < cfl <= 1" in r.stderr
+
+
+def test_existing_output_is_not_overwritten(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "particles.xdmf").write_text("mine")
+    r = cli("run", str(CASES / "dam_break_2d.toml"), "--quick", "--set", f"output.dir={str(out)!r}",
+            "--max-steps", "1", cwd=tmp_path)
+    assert r.returncode == 2 and "--overwrite" in r.stderr
+    assert (out / "particles.xdmf").read_text() == "mine"
+
+
+def test_check_prints_summary(tmp_path):
+    r = cli("check", str(CASES / "dam_break_2d.toml"), "--quick", cwd=tmp_path)
+    assert r.returncode == 0
+    assert "fluid" in r.stdout and "dummy" in r.stdout and "estimated dt" in r.stdout
