@@ -96,7 +96,7 @@ def test_minimal_case_loads_with_defaults(tmp_path, gtype, dim):
     assert (s.ppe_source, s.kernel_correction, s.free_surface, s.free_surface_threshold) == \
         ("hs_ecs", True, "density", 0.9)
     assert (s.dummy_pressure, s.position_update, s.shifting) == ("corrector_hydrostatic", "centred", "none")
-    assert (s.shifting_coefficient, s.eta2_factor) == (0.5, 0.01)
+    assert (s.shifting_coefficient, s.eta2_factor) == (2.0, 0.01)
     t = c.time
     assert (t.t_end, t.cfl, t.dt_max, t.dt_min) == (1.0, 0.2, math.inf, 1e-7)
     assert (t.viscous_number, t.force_number, t.velocity_scale) == (0.125, 0.25, 0.0)
@@ -251,7 +251,7 @@ def test_malformed_toml_and_missing_file(tmp_path):
         ("scheme", "kernel_correction", 1, ["'scheme.kernel_correction' must be true or false, got 1"]),
         ("scheme", "free_surface_threshold", 1.0, ["allowed: 0 < free_surface_threshold < 1 "
                                                    '(free_surface = "density", dim = 2)']),
-        ("scheme", "shifting_coefficient", 2.5, ["allowed: 0 < shifting_coefficient <= 2"]),
+        ("scheme", "shifting_coefficient", 12.5, ["allowed: 0 < shifting_coefficient <= 10"]),
         ("scheme", "eta2_factor", 0.2, ["allowed: 0 < eta2_factor <= 0.1"]),
         ("time", "t_end", 0, ["'time.t_end' = 0.0 is out of range; allowed: t_end > 0"]),
         ("time", "dt_max", 1e-8, ["'time.dt_max' = 1e-08 is out of range",

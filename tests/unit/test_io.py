@@ -134,14 +134,15 @@ def clean_logger():
 def test_setup_logging_no_duplicate_handlers(tmp_path, clean_logger):
     setup_logging(tmp_path)
     logger = setup_logging(tmp_path, level="debug")
-    assert len(logger.handlers) == 2
+    own = [h for h in logger.handlers if getattr(h, "_pisph", False)]  # pytest may add capture handlers
+    assert len(own) == 2
     logger.info("hello %d", 42)
     for h in logger.handlers:
         h.flush()
     line = (tmp_path / "run.log").read_text().strip().splitlines()[-1]
     assert line.endswith("INFO hello 42")
     quiet = setup_logging(tmp_path, quiet=True, rank=3, all_ranks=True)
-    assert [type(h) for h in quiet.handlers] == [logging.FileHandler]
+    assert [type(h) for h in quiet.handlers if getattr(h, "_pisph", False)] == [logging.FileHandler]
     assert (tmp_path / "run.rank3.log").exists()
 
 
