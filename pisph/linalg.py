@@ -26,6 +26,11 @@ BOOMERAMG_TUNED = {
 }
 
 
+#: below this many unknowns ILU-preconditioned BiCGStab beats BoomerAMG, whose set-up dominates a small
+#: solve (benchmarks/throughput.py: 2D dam break, 2 500 unknowns, 5.2 s against 6.8 s to t = 0.6 s)
+AUTO_AMG_FROM = 20_000
+
+
 class SolverError(RuntimeError):
     pass
 
@@ -53,10 +58,14 @@ class PressureSolver:
         opts = PETSc.Options()
         for k, v in (cli_options or {}).items():
             opts.setValue(PREFIX + k, v)
-        defaults = {"ksp_type": solver_cfg.ksp_type, "pc_type": solver_cfg.pc_type,
+        self.auto = solver_cfg.pc_type == "auto" and "pc_type" not in (cli_options or {})
+        pc_type = "hypre" if solver_cfg.pc_type == "auto" else solver_cfg.pc_type
+        defaults = {"ksp_type": solver_cfg.ksp_type,
                     "ksp_rtol": repr(solver_cfg.rtol), "ksp_atol": repr(solver_cfg.atol),
                     "ksp_max_it": str(solver_cfg.max_it)}
-        if solver_cfg.pc_type == "hypre":
+        if not self.auto:
+            defaults["pc_type"] = pc_type
+        if pc_type == "hypre":
             defaults["pc_hypre_type"] = "boomeramg"
             defaults.update(BOOMERAMG_TUNED)
             if dim == 3:
@@ -71,6 +80,15 @@ class PressureSolver:
         self.ksp.setFromOptions()
         self.ksp.setConvergenceHistory()
         self._n = None
+
+    def _choose_pc(self, n_global: int) -> None:
+        pc = self.ksp.getPC()
+        if n_global >= AUTO_AMG_FROM:
+            pc.setType("hypre")
+            pc.setHYPREType("boomeramg")
+        else:  # ILU is serial in PETSc: block Jacobi with ILU blocks across ranks
+            pc.setType("ilu" if self.comm.getSize() == 1 else "bjacobi")
+        pc.setFromOptions()
 
     def options(self) -> dict[str, str]:
         """The effective ``ppe_`` options (for the run log)."""
@@ -95,6 +113,8 @@ class PressureSolver:
         if self._n != (n, n_global):  # PETSc cannot resize a KSP's operators in place
             self.ksp.reset()
             self._n = (n, n_global)
+            if self.auto:
+                self._choose_pc(n_global)
         self.ksp.setOperators(A)
         self.ksp.setUp()
         t1 = time.perf_counter()

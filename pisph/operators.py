@@ -53,60 +53,66 @@ def density_rate(x, u, mass, rho, rho0, kind, query, offsets, indices, h, wfac, 
         wet_out[i] = s_wet
 
 
-@njit(cache=True)
-def min_eig_sym(a):
-    """Smallest eigenvalue of a symmetric 2x2 or 3x3 matrix, in closed form (Smith 1961)."""
-    if a.shape[0] == 2:
-        m = 0.5 * (a[0, 0] + a[1, 1])
-        d = 0.5 * (a[0, 0] - a[1, 1])
-        return m - np.sqrt(d * d + a[0, 1] * a[0, 1])
-    q = (a[0, 0] + a[1, 1] + a[2, 2]) / 3.0
-    p1 = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
-    p2 = (a[0, 0] - q) ** 2 + (a[1, 1] - q) ** 2 + (a[2, 2] - q) ** 2 + 2.0 * p1
-    if p2 <= 1e-30:
-        return q
-    p = np.sqrt(p2 / 6.0)
-    b = (a - q * np.eye(3)) / p
-    r = 0.5 * np.linalg.det(b)
-    r = min(1.0, max(-1.0, r))
-    phi = np.arccos(r) / 3.0
-    return q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
-
-
 @njit(parallel=True, cache=True)
-def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, skip, out, lam_out):
+def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, skip, out):
     """CISPH kernel-gradient correction L_i = M_i^-1, M_i = sum_j V_j grad_i W_ij (x) (r_j - r_i)
     (Bonet & Lok 1999; Khayyer, Gotoh & Shao 2008). L = I where M_i is near-singular (truncated support).
-    Neighbours with ``skip[j]`` are left out. ``lam_out``: the smallest eigenvalue of the symmetric part
-    of M_i, ~1 inside the fluid and ~0.5 or less where the support is truncated (Marrone et al. 2010).
+    Neighbours with ``skip[j]`` are left out. Scalar accumulators and a cofactor inverse: no allocation
+    inside the particle loop.
     """
     dim = x.shape[1]
     h_inv = 1.0 / h
     r2max = 4.0 * h * h
     for a in prange(query.size):
         i = query[a]
-        m = np.zeros((dim, dim))
+        m00 = m01 = m02 = m10 = m11 = m12 = m20 = m21 = m22 = 0.0
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
             if skip[j]:
                 continue
-            r2 = 0.0
-            for d in range(dim):
-                t = x[i, d] - x[j, d]
-                r2 += t * t
+            d0 = x[i, 0] - x[j, 0]
+            d1 = x[i, 1] - x[j, 1]
+            d2 = x[i, 2] - x[j, 2] if dim == 3 else 0.0
+            r2 = d0 * d0 + d1 * d1 + d2 * d2
             if r2 >= r2max or r2 < 1e-24:
                 continue
             r = np.sqrt(r2)
-            f = dwdr(r, h_inv, dwfac) / r * mass[j] / rho[j]
-            for p in range(dim):
-                for q in range(dim):
-                    m[p, q] -= f * (x[i, p] - x[j, p]) * (x[i, q] - x[j, q])
-        lam_out[i] = min_eig_sym(0.5 * (m + m.T))
-        det = np.linalg.det(m)
+            f = -dwdr(r, h_inv, dwfac) / r * mass[j] / rho[j]
+            m00 += f * d0 * d0
+            m01 += f * d0 * d1
+            m02 += f * d0 * d2
+            m10 += f * d1 * d0
+            m11 += f * d1 * d1
+            m12 += f * d1 * d2
+            m20 += f * d2 * d0
+            m21 += f * d2 * d1
+            m22 += f * d2 * d2
+        if dim == 2:
+            det = m00 * m11 - m01 * m10
+            if abs(det) < det_min:
+                out[i, 0, 0], out[i, 0, 1], out[i, 1, 0], out[i, 1, 1] = 1.0, 0.0, 0.0, 1.0
+            else:
+                out[i, 0, 0], out[i, 0, 1] = m11 / det, -m01 / det
+                out[i, 1, 0], out[i, 1, 1] = -m10 / det, m00 / det
+            continue
+        c00 = m11 * m22 - m12 * m21
+        c01 = m12 * m20 - m10 * m22
+        c02 = m10 * m21 - m11 * m20
+        det = m00 * c00 + m01 * c01 + m02 * c02
         if abs(det) < det_min:
-            out[i] = np.eye(dim)
-        else:
-            out[i] = np.linalg.inv(m)
+            for p in range(3):
+                for q in range(3):
+                    out[i, p, q] = 1.0 if p == q else 0.0
+            continue
+        out[i, 0, 0] = c00 / det
+        out[i, 1, 0] = c01 / det
+        out[i, 2, 0] = c02 / det
+        out[i, 0, 1] = (m02 * m21 - m01 * m22) / det
+        out[i, 1, 1] = (m00 * m22 - m02 * m20) / det
+        out[i, 2, 1] = (m01 * m20 - m00 * m21) / det
+        out[i, 0, 2] = (m01 * m12 - m02 * m11) / det
+        out[i, 1, 2] = (m02 * m10 - m00 * m12) / det
+        out[i, 2, 2] = (m00 * m11 - m01 * m10) / det
 
 
 @njit(parallel=True, cache=True)

@@ -179,7 +179,7 @@ class ISPHStep:
         dom.refresh(st, ("rho",))
         if self.correct:
             operators.correction_matrix(st.x, st.mass, st.rho, rows, nl.offsets, nl.indices, self.h,
-                                        self.dwfac, 1e-3, np.zeros(st.n, np.bool_), self.lcorr, np.ones(st.n))
+                                        self.dwfac, 1e-3, np.zeros(st.n, np.bool_), self.lcorr)
             dom.refresh_array(self.lcorr, n)
         if case.scheme.ppe_source == "divergence_free":
             if self.correct:

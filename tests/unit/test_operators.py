@@ -54,7 +54,7 @@ def nlargs(c):
 def corr_matrix(c, det_min=1e-8):
     out = np.zeros((c.n, c.dim, c.dim))
     operators.correction_matrix(c.x, c.mass, c.rho, *nlargs(c), H, c.dwfac, det_min, np.zeros(c.n, np.bool_),
-                                out, np.ones(c.n))
+                                out)
     return out
 
 
@@ -200,7 +200,7 @@ def test_correction_matrix_isolated_particle_is_identity():
     _, dwfac = kernel.factors(2, H)
     out = np.zeros((3, 2, 2))
     operators.correction_matrix(x, np.full(3, RHO0 * DX**2), np.full(3, RHO0), nl.query, nl.offsets,
-                                nl.indices, H, dwfac, 1e-8, np.zeros(3, np.bool_), out, np.ones(3))
+                                nl.indices, H, dwfac, 1e-8, np.zeros(3, np.bool_), out)
     np.testing.assert_array_equal(out[0], np.eye(2))  # no neighbour: M = 0, det 0 < det_min
     np.testing.assert_array_equal(out[1], np.eye(2))  # one neighbour: M has rank 1, det 0
 

@@ -1,0 +1,109 @@
+"""Throughput of the serial ISPH step: particle-steps per second and each phase's share of the step.
+
+Cases: the 2D dam break of cases/dam_break_2d.toml at dx = 0.03 m run to t = 0.6 s (the PySPH
+dam_break_2d comparison point of ../shared/PEERS.md), and a 3D hydrostatic tank of about 58 000
+particles for a fixed number of steps. Writes benchmarks/results/throughput.json and throughput.png.
+
+    .venv/bin/python benchmarks/throughput.py [--steps-3d 20] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pisph.case import load_case
+from pisph.runner import Simulation
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "benchmarks" / "results"
+PHASES = ("neighbours", "forces", "ppe_assembly", "petsc_setup", "petsc_solve", "correction")
+
+
+def measure(case_file: str, overrides: list[str], max_steps: int | None) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        case = load_case(ROOT / case_file, overrides=[f"output.dir={tmp + '/run'!r}", "output.log_every=100000",
+                                                      *overrides])
+        sim = Simulation(case, overwrite=True, quiet=True, write_output=False)
+        st = sim.state
+        sim.stepper.step(st)  # numba compilation and PETSc start-up stay out of the figures
+        sim.stepper.timings.clear()
+        t_start, steps, its, ps = st.t, 0, 0, 0
+        t0 = time.perf_counter()
+        while st.t < case.time.t_end - 1e-12 and (max_steps is None or steps < max_steps):
+            info = sim.stepper.step(st)
+            steps += 1
+            its += info.iterations
+            ps += st.n_owned
+        wall = time.perf_counter() - t0
+    timings = dict(sim.stepper.timings)
+    total = sum(timings.get(k, 0.0) for k in PHASES)
+    return {
+        "case": case.name, "dim": case.dim, "dx": case.discretisation.dx, "particles": int(st.n_owned),
+        "fluid": int(len(sim.stepper.moving)), "steps": steps, "t_start": t_start, "t_end": st.t,
+        "wall_s": wall, "particle_steps_per_s": ps / wall, "mean_ppe_iterations": its / max(steps, 1),
+        "phase_s": {k: timings.get(k, 0.0) for k in PHASES},
+        "phase_share": {k: timings.get(k, 0.0) / total for k in PHASES},
+        "ppe_share": (timings.get("petsc_setup", 0) + timings.get("petsc_solve", 0)
+                      + timings.get("ppe_assembly", 0)) / total,
+    }
+
+
+def plot(results: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    for k, r in enumerate(results):
+        left = 0.0
+        for ph in PHASES:
+            w = r["phase_share"][ph]
+            ax.barh(k, w, left=left, label=ph if k == 0 else None)
+            left += w
+        ax.text(1.01, k, f"{r['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s", va="center")
+    ax.set_yticks(range(len(results)), [f"{r['case']} ({r['particles']} particles)" for r in results])
+    ax.set_xlim(0, 1)
+    ax.set_xlabel("share of the step")
+    ax.legend(ncol=3, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.3))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--steps-3d", type=int, default=20)
+    ap.add_argument("--quick", action="store_true", help="coarse, for a smoke test of the script")
+    a = ap.parse_args()
+    dam = ["discretisation.dx=0.05"] if a.quick else []
+    tank = ["geometry.length=0.4", "geometry.width=0.4", "geometry.water_depth=0.3"] if a.quick else \
+        ["geometry.length=0.8", "geometry.width=0.8", "geometry.water_depth=0.5", "geometry.height=0.56"]
+    results = [measure("cases/dam_break_2d.toml", dam + ["time.t_end=0.6"], None),
+               measure("cases/hydrostatic_3d.toml", tank, a.steps_3d)]
+    meta = {"machine": platform.node(), "python": platform.python_version(), "numba_threads": _threads(),
+            "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "throughput.json").write_text(json.dumps({"meta": meta, "results": results}, indent=2))
+    plot(results, OUT / "throughput.png")
+    for r in results:
+        sh = " ".join(f"{k} {100 * v:.0f}%" for k, v in r["phase_share"].items())
+        print(f"{r['case']}: {r['particles']} particles, {r['steps']} steps, {r['wall_s']:.2f} s, "
+              f"{r['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s, PPE its {r['mean_ppe_iterations']:.1f}; "
+              f"{sh}")
+
+
+def _threads() -> int:
+    import numba
+
+    return int(numba.get_num_threads())
+
+
+if __name__ == "__main__":
+    main()
