@@ -16,8 +16,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from pisph.case import load_case
 from pisph.runner import Simulation
 
@@ -28,8 +26,8 @@ PHASES = ("neighbours", "forces", "ppe_assembly", "petsc_setup", "petsc_solve", 
 
 def measure(case_file: str, overrides: list[str], max_steps: int | None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
-        case = load_case(ROOT / case_file, overrides=[f"output.dir={tmp + '/run'!r}", "output.log_every=100000",
-                                                      *overrides])
+        out = [f"output.dir={tmp + '/run'!r}", "output.log_every=100000"]
+        case = load_case(ROOT / case_file, overrides=[*out, *overrides])
         sim = Simulation(case, overwrite=True, quiet=True, write_output=False)
         st = sim.state
         sim.stepper.step(st)  # numba compilation and PETSc start-up stay out of the figures
@@ -95,8 +93,8 @@ def main() -> None:
     for r in results:
         sh = " ".join(f"{k} {100 * v:.0f}%" for k, v in r["phase_share"].items())
         print(f"{r['case']}: {r['particles']} particles, {r['steps']} steps, {r['wall_s']:.2f} s, "
-              f"{r['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s, PPE its {r['mean_ppe_iterations']:.1f}; "
-              f"{sh}")
+              f"{r['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s, "
+              f"PPE its {r['mean_ppe_iterations']:.1f}; {sh}")
 
 
 def _threads() -> int:
