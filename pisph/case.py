@@ -464,7 +464,6 @@ SCHEMA: dict[str, SectionSpec] = {
                     range=Range(0.0, 1.0, lo_strict=True, hi_strict=True)),
             KeySpec("atol", "float", "absolute tolerance", default=1e-9, range=_GT0),
             KeySpec("max_it", "int", "iteration limit", default=2000, range=Range(1, 100000)),
-            KeySpec("pc_reuse", "int", "steps the preconditioner is reused", default=1, range=Range(lo=1)),
             KeySpec("petsc", "options",
                     "extra PETSc options: name (without -ppe_ and dash) = str/int/float/bool", default={}),
         )),
@@ -597,7 +596,6 @@ class SolverConfig:
     rtol: float
     atol: float
     max_it: int
-    pc_reuse: int
     petsc: tuple[tuple[str, str], ...]
 
 

@@ -20,6 +20,7 @@ class NeighbourList:
     indices: np.ndarray  # neighbour particle indices (self included)
     radius: float
     x_built: np.ndarray  # positions of all particles at build time
+    cell_key: np.ndarray  # cell of every particle; rows list neighbours in (cell, index) order
 
     @property
     def n_pairs(self) -> int:
@@ -110,7 +111,8 @@ def build(x: np.ndarray, query: np.ndarray, candidates: np.ndarray, radius: floa
     np.cumsum(offsets, out=offsets)
     indices = np.empty(offsets[-1], np.int64)
     _search(x, query, cc, ncell, start, members, radius * radius, offsets, indices, False)
-    return NeighbourList(query, offsets, indices, radius, x.copy())
+    key = (cc[:, 2] * ncell[1] + cc[:, 1]) * ncell[0] + cc[:, 0]
+    return NeighbourList(query, offsets, indices, radius, x.copy(), key)
 
 
 @njit(parallel=True, cache=True)

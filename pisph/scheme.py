@@ -217,7 +217,7 @@ class ISPHStep:
         """Step 7: number the unknowns, fold the dummies, assemble and solve; P on every particle."""
         nl, n, dom, case = self.nl, st.n_owned, self.domain, self.case
         t0 = time.perf_counter()
-        col, unknowns = ppe.number_unknowns(st.kind, fs, n, 0)
+        col, unknowns = ppe.number_unknowns(st.kind, fs, n, 0, nl.cell_key)
         row_start = dom.exscan(unknowns.size)
         col[unknowns] += row_start
         n_glob = dom.allreduce(unknowns.size)

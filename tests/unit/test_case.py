@@ -101,8 +101,8 @@ def test_minimal_case_loads_with_defaults(tmp_path, gtype, dim):
     assert (t.t_end, t.cfl, t.dt_max, t.dt_min) == (1.0, 0.2, math.inf, 1e-7)
     assert (t.viscous_number, t.force_number, t.velocity_scale) == (0.125, 0.25, 0.0)
     so = c.solver
-    assert (so.ksp_type, so.pc_type, so.rtol, so.atol, so.max_it, so.pc_reuse, so.petsc) == \
-        ("bcgs", "auto", 1e-6, 1e-9, 2000, 1, ())
+    assert (so.ksp_type, so.pc_type, so.rtol, so.atol, so.max_it, so.petsc) == \
+        ("bcgs", "auto", 1e-6, 1e-9, 2000, ())
     o = c.output
     assert o.dir == f"runs/{gtype}_{dim}d"
     assert o.every == pytest.approx(0.05) and o.checkpoint_every == o.every
@@ -262,7 +262,6 @@ def test_malformed_toml_and_missing_file(tmp_path):
         ("solver", "rtol", 1.0, ["allowed: 0 < rtol < 1"]),
         ("solver", "atol", 0.0, ["allowed: atol > 0"]),
         ("solver", "max_it", 0, ["allowed: 1 <= max_it <= 100000"]),
-        ("solver", "pc_reuse", 0, ["allowed: pc_reuse >= 1"]),
         ("solver", "ksp_type", "", ["'solver.ksp_type' = \"\" is not allowed", "[A-Za-z0-9_]+"]),
         ("solver", "petsc", {"-ksp_monitor": True}, ["'solver.petsc'", "[A-Za-z0-9_]+"]),
         ("solver", "petsc", {"ppe_ksp_monitor": True}, ["without the ppe_ prefix"]),
