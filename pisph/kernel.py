@@ -58,3 +58,12 @@ def dwdr_array(r, h, dim):
         out[k] = dwdr(r[k], 1.0 / h, dwfac)
     return out
 
+
+@njit(inline="always", cache=True)
+def dist2(x, i, j):
+    """|r_i - r_j|^2."""
+    s = 0.0
+    for d in range(x.shape[1]):
+        t = x[i, d] - x[j, d]
+        s += t * t
+    return s

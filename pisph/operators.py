@@ -8,7 +8,7 @@ Convention: ``r_ij = r_i - r_j``, ``u_ij = u_i - u_j``, ``grad_i W_ij = W'(r) r_
 import numpy as np
 from numba import njit, prange
 
-from .kernel import dwdr, w
+from .kernel import dist2, dwdr, w
 
 
 @njit(parallel=True, cache=True)
@@ -29,10 +29,7 @@ def density_rate(x, u, mass, rho, rho0, kind, query, offsets, indices, h, wfac, 
         s_wet = 0.0
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
-            r2 = 0.0
-            for d in range(dim):
-                t = x[i, d] - x[j, d]
-                r2 += t * t
+            r2 = dist2(x, i, j)
             if r2 >= r2max:
                 continue
             r = np.sqrt(r2)
@@ -126,10 +123,7 @@ def velocity_gradient(x, u, mass, rho, query, offsets, indices, h, dwfac, out):
         g = np.zeros((dim, dim))
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
-            r2 = 0.0
-            for d in range(dim):
-                t = x[i, d] - x[j, d]
-                r2 += t * t
+            r2 = dist2(x, i, j)
             if r2 >= r2max or r2 < 1e-24:
                 continue
             r = np.sqrt(r2)
@@ -155,10 +149,7 @@ def viscous_sps_accel(x, u, mass, rho, tau, query, offsets, indices, h, dwfac, n
         acc = np.zeros(dim)
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
-            r2 = 0.0
-            for d in range(dim):
-                t = x[i, d] - x[j, d]
-                r2 += t * t
+            r2 = dist2(x, i, j)
             if r2 >= r2max or r2 < 1e-24:
                 continue
             r = np.sqrt(r2)
@@ -195,10 +186,7 @@ def pressure_accel(x, p, mass, rho, lcorr, is_fs, query, offsets, indices, h, dw
         pi = p[i] / (rho[i] * rho[i])
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
-            r2 = 0.0
-            for d in range(dim):
-                t = x[i, d] - x[j, d]
-                r2 += t * t
+            r2 = dist2(x, i, j)
             if r2 >= r2max or r2 < 1e-24:
                 continue
             r = np.sqrt(r2)
@@ -231,10 +219,7 @@ def corrected_divergence(x, u, mass, rho, lcorr, query, offsets, indices, h, dwf
         s = 0.0
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
-            r2 = 0.0
-            for d in range(dim):
-                t = x[i, d] - x[j, d]
-                r2 += t * t
+            r2 = dist2(x, i, j)
             if r2 >= r2max or r2 < 1e-24:
                 continue
             r = np.sqrt(r2)
@@ -247,10 +232,17 @@ def corrected_divergence(x, u, mass, rho, lcorr, query, offsets, indices, h, dwf
         out[i] = s
 
 
+@njit(inline="always", cache=True)
+def ppe_weight(r, r2, mass_j, rho_i, rho_j, h_inv, dwfac, eta2):
+    """a_ij = -8 M_j / (rho_i + rho_j)^2 (r_ij . grad_i W_ij) / (r^2 + eta^2) >= 0: the Laplacian weight
+    of Wang et al. 2018 eq. (13) with the eta^2 regulariser (SPEC 3.2)."""
+    rs = rho_i + rho_j
+    return -8.0 * mass_j / (rs * rs) * dwdr(r, h_inv, dwfac) * r / (r2 + eta2)
+
+
 @njit(parallel=True, cache=True)
 def laplacian(x, phi, mass, rho, query, offsets, indices, h, dwfac, eta2, out):
     """sum_j a_ij (phi_j - phi_i) with the PPE weights a_ij of eq. (13) plus eta^2 (SPEC 3.2)."""
-    dim = x.shape[1]
     h_inv = 1.0 / h
     r2max = 4.0 * h * h
     for a in prange(query.size):
@@ -258,14 +250,9 @@ def laplacian(x, phi, mass, rho, query, offsets, indices, h, dwfac, eta2, out):
         s = 0.0
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
-            r2 = 0.0
-            for d in range(dim):
-                t = x[i, d] - x[j, d]
-                r2 += t * t
+            r2 = dist2(x, i, j)
             if r2 >= r2max or r2 < 1e-24:
                 continue
-            r = np.sqrt(r2)
-            rs = rho[i] + rho[j]
-            aij = -8.0 * mass[j] / (rs * rs) * dwdr(r, h_inv, dwfac) * r / (r2 + eta2)
+            aij = ppe_weight(np.sqrt(r2), r2, mass[j], rho[i], rho[j], h_inv, dwfac, eta2)
             s += aij * (phi[j] - phi[i])
         out[i] = s

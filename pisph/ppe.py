@@ -10,7 +10,8 @@ import numpy as np
 from numba import njit, prange
 
 from . import kinds
-from .kernel import dwdr
+from .kernel import dist2
+from .operators import ppe_weight
 
 SOURCES = ("density_invariant", "divergence_free", "hs", "hs_ecs")
 
@@ -64,7 +65,6 @@ def fold_dummies(kind, x, rho0, parent, col, off, fix, g, hydrostatic, owned_onl
 @njit(parallel=True, cache=True)
 def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, dwfac, eta2,
           row_start, raw_ptr, raw_col, raw_val, nnz, b):
-    dim = x.shape[1]
     h_inv = 1.0 / h
     r2max = 4.0 * h * h
     for r in prange(rows.size):
@@ -78,15 +78,10 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, d
         m = 1
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
-            r2 = 0.0
-            for d in range(dim):
-                t = x[i, d] - x[j, d]
-                r2 += t * t
+            r2 = dist2(x, i, j)
             if r2 >= r2max or r2 < 1e-24:
                 continue
-            rr = np.sqrt(r2)
-            rs = rho[i] + rho[j]
-            aij = -8.0 * mass[j] / (rs * rs) * dwdr(rr, h_inv, dwfac) * rr / (r2 + eta2)
+            aij = ppe_weight(np.sqrt(r2), r2, mass[j], rho[i], rho[j], h_inv, dwfac, eta2)
             cj = col[j]
             if cj < 0:
                 bi -= aij * fix[j]

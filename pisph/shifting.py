@@ -4,7 +4,7 @@ coefficient of Skillen et al. (2013), D = A h |u| dt (SPEC 8). Off in paper-fait
 import numpy as np
 from numba import njit, prange
 
-from .kernel import dwdr, w
+from .kernel import dist2, dwdr, w
 
 TENSILE_R, TENSILE_N = 0.2, 4  # Lind et al. 2012 (Manchester ISPH defaults)
 MAX_SHIFT = 0.1  # cap per step, in units of dx
@@ -22,10 +22,7 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
         gu = np.zeros((dim, dim))
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
-            r2 = 0.0
-            for d in range(dim):
-                t = x[i, d] - x[j, d]
-                r2 += t * t
+            r2 = dist2(x, i, j)
             if r2 >= r2max or r2 < 1e-24:
                 continue
             r = np.sqrt(r2)
