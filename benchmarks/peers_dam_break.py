@@ -29,7 +29,7 @@ from pisph.runner import Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results"
-DATA = ROOT.parent / "shared" / "data" / "koshizuka_oka_1996_exp.csv"
+DATA = ROOT / "tests" / "data" / "koshizuka_oka_1996_exp.csv"
 G, L = 9.81, 1.0
 
 PYSPH_FRONT = r"""

@@ -5,14 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pytest
-
 from pisph import kinds
 from pisph.case import load_case
 from pisph.runner import Simulation
 
 ROOT = Path(__file__).resolve().parents[2]
-DATA = ROOT.parent / "shared" / "data"
+DATA = ROOT / "tests" / "data"  # copies of ../shared/data with their source headers
 CASES = ROOT / "cases"
 
 
@@ -29,7 +27,5 @@ def fluid(st) -> np.ndarray:
 def read_curve(name: str) -> np.ndarray:
     """A reference CSV of shared/data: '#' comment lines, one header line, then numbers."""
     path = DATA / name
-    if not path.exists():
-        pytest.skip(f"reference data {path} not available")
     lines = [ln for ln in path.read_text().splitlines() if ln and not ln.startswith("#")]
     return np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]])
