@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+
 from pisph import kinds
 from pisph.case import load_case
 from pisph.runner import Simulation
