@@ -123,7 +123,7 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, d
         b[r] = bi
 
 
-@njit(cache=True)
+@njit(parallel=True, cache=True)
 def _compact(raw_ptr, raw_col, raw_val, nnz, sign):
     nrow = nnz.size
     indptr = np.zeros(nrow + 1, np.int32)
@@ -131,7 +131,7 @@ def _compact(raw_ptr, raw_col, raw_val, nnz, sign):
         indptr[r + 1] = indptr[r] + nnz[r]
     cols = np.empty(indptr[-1], np.int32)
     vals = np.empty(indptr[-1])
-    for r in range(nrow):
+    for r in prange(nrow):
         # diagonal first in raw storage; PETSc wants sorted columns
         dcol = raw_col[raw_ptr[r]]
         dval = raw_val[raw_ptr[r]]
