@@ -149,6 +149,8 @@ class ISPHStep:
         operators.density_rate(st.x, st.u, st.mass, st.rho, st.rho0, st.kind, rows, nl.offsets, nl.indices,
                                self.h, self.wfac, self.dwfac, rho_n, sig_n, scratch, scratch.copy())
         eps_n = rho_n / (st.rho0 * self.lattice_density) - 1.0
+        st.rho[rows] = rho_n[rows]  # viscous and SPS terms at r^n read V_j = M_j / rho^n_j (SPEC 2.2)
+        dom.refresh(st, ("rho",))
         acc = np.zeros((st.n, self.dim))
         if self.sps:
             grad = np.zeros((st.n, self.dim, self.dim))

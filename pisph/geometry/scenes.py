@@ -87,8 +87,9 @@ def channel(case) -> Scene:
     """Plane channel between walls at z = 0 and z = height, periodic along x (and y in 3D)."""
     dim, dx = case.dim, case.discretisation.dx
     gp = case.geometry.params
-    lengths = [gp["length"]] + ([gp["width"]] if dim == 3 else [])
-    height = gp["height"]
+    # snapped to the lattice, so that the periodic image shift is a whole number of spacings
+    lengths = [dx * max(1, round(L / dx)) for L in [gp["length"]] + ([gp["width"]] if dim == 3 else [])]
+    height = dx * max(2, round(gp["height"] / dx))
     walls = box_walls(lengths + [height], dx, case.discretisation.wall_layers,
                       [PERIODIC] * (dim - 1) + [CLOSED])
     counts = [int(round(L / dx)) for L in lengths] + [int(round(height / dx)) - 1]
