@@ -60,11 +60,12 @@ def plot(results: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(8, 3.2))
+    colours = dict(zip(PHASES, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False))
     for k, r in enumerate(results):
         left = 0.0
         for ph in PHASES:
             w = r["phase_share"][ph]
-            ax.barh(k, w, left=left, label=ph if k == 0 else None)
+            ax.barh(k, w, left=left, color=colours[ph], label=ph if k == 0 else None)
             left += w
         ax.text(1.01, k, f"{r['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s", va="center")
     ax.set_yticks(range(len(results)), [f"{r['case']} ({r['particles']} particles)" for r in results])
