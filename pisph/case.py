@@ -416,7 +416,9 @@ SCHEMA: dict[str, SectionSpec] = {
         )),
         SectionSpec("scheme", "ISPH scheme options", (
             KeySpec("ppe_source", "str", "source term of the pressure Poisson equation", default="hs_ecs",
-                    choices=("density_invariant", "divergence_free", "hs", "hs_ecs")),
+                    choices=("density_invariant", "divergence_free", "hs", "hs_ecs", "mixed")),
+            KeySpec("mixed_alpha", "float", "alpha of the mixed source (Asai et al. 2012): HS plus "
+                    "alpha (rho0 - rho^n)/(rho0 dt^2)", default=0.01, range=Range(0.0, 1.0)),
             KeySpec("kernel_correction", "bool", "CISPH kernel gradient correction (the paper's 'C')",
                     default=True),
             KeySpec("free_surface", "str", "free-surface detection criterion", default="density",
@@ -565,6 +567,7 @@ class Physics:
 @dataclass(frozen=True)
 class Scheme:
     ppe_source: str
+    mixed_alpha: float
     kernel_correction: bool
     free_surface: str
     free_surface_threshold: float

@@ -13,10 +13,10 @@ from . import kinds
 from .kernel import dist2
 from .operators import ppe_weight
 
-SOURCES = ("density_invariant", "divergence_free", "hs", "hs_ecs")
+SOURCES = ("density_invariant", "divergence_free", "hs", "hs_ecs", "mixed")
 
 
-def rhs(source: str, dt: float, rho_star, rho0, sig_star, div_star, eps_n, sig_n):
+def rhs(source: str, dt: float, rho_star, rho0, sig_star, div_star, eps_n, sig_n, alpha: float = 0.0):
     """Right-hand sides RHS_i of L(P)_i = RHS_i (SPEC 3.3, 3.5), for the arrays given (owned rows)."""
     if source == "density_invariant":  # Shao & Lo 2003
         return (rho0 - rho_star) / (rho0 * dt * dt)
@@ -26,6 +26,8 @@ def rhs(source: str, dt: float, rho_star, rho0, sig_star, div_star, eps_n, sig_n
         return -sig_star / dt
     if source == "hs_ecs":  # Khayyer & Gotoh 2011 ECS, SPH translation of SPEC 3.5
         return -(sig_star + np.abs(eps_n) * sig_n + np.abs(sig_n) * eps_n) / dt
+    if source == "mixed":  # Asai et al. 2012 (SPEC 3.3 S3): HS plus a relaxed density invariance
+        return -sig_star / dt - alpha * eps_n / (dt * dt)
     raise ValueError(f"unknown PPE source {source!r}; allowed: {', '.join(SOURCES)}")
 
 

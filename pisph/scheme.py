@@ -237,7 +237,8 @@ class ISPHStep:
         u = unknowns
         rho_ref = st.rho0[u] * self.lattice_density
         rhs = ppe.rhs(case.scheme.ppe_source, dt, st.rho[u], rho_ref, wk.sig_s[u],
-                      None if wk.div_s is None else wk.div_s[u], wk.eps_n[u], wk.sig_n[u])
+                      None if wk.div_s is None else wk.div_s[u], wk.eps_n[u], wk.sig_n[u],
+                      case.scheme.mixed_alpha)
         if pin >= 0 or n_fs == 0:  # a pure-Neumann problem is solvable only for a mean-free source
             rhs -= dom.allreduce(float(rhs.sum())) / max(n_glob, 1)
         indptr, cols, vals, b = ppe.assemble(st.x, st.mass, st.rho, col, off, fix, rhs, u, qpos[u], nl,

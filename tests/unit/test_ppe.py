@@ -288,3 +288,17 @@ def test_isolated_unknown_pin_has_positive_diagonal():
     indptr, cols, vals, _ = ppe.assemble(x, mass, rho, col, off, fix, rhs, rows, np.arange(rows.size), nl, H,
                                          dwfac, ETA2, 0)
     assert vals[indptr[rows.size - 1]] == 1.0
+
+
+def test_sources_push_against_compression():
+    """Every source turns compression (rho above rho0, or a compressing rate) into a negative RHS, i.e. a
+    local pressure maximum (SPEC 3.3/3.5 sign checks); the mixed source adds alpha eps / dt^2."""
+    dt, rho0 = 1e-3, np.full(3, 1000.0)
+    eps = np.array([0.01, 0.0, 0.01])
+    sig = np.array([0.0, 2.0, 2.0])
+    rho = rho0 * (1 + eps)
+    for source in ppe.SOURCES:
+        r = ppe.rhs(source, dt, rho, rho0, sig, -sig, eps, sig, 0.05)
+        assert np.all(r <= 0.0) and np.any(r < 0.0), source
+    mixed = ppe.rhs("mixed", dt, rho, rho0, sig, -sig, eps, sig, 0.05)
+    np.testing.assert_allclose(mixed, -sig / dt - 0.05 * eps / dt**2)
