@@ -1,0 +1,102 @@
+"""Resting-tank stability: spurious kinetic energy, pressure error and particle drift over time, for each
+PPE source. The hydrostatic tank is the first stress test of issue "Fast and accurate, shown"; this is
+its short version (the long 20 000-step run takes --t-end 40).
+
+    .venv/bin/python benchmarks/stability.py [--case cases/hydrostatic_2d.toml] [--t-end 2]
+
+Writes benchmarks/results/stability.json and stability.png (one line per source).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pisph import kinds
+from pisph.case import load_case
+from pisph.diagnostics import SimulationError
+from pisph.runner import Simulation
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "benchmarks" / "results"
+SOURCES = ("hs_ecs", "hs", "divergence_free", "density_invariant", "mixed")
+G = 9.81
+
+
+def run(case_file: str, source: str, t_end: float) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        case = load_case(ROOT / case_file, overrides=[f"output.dir={tmp + '/run'!r}", f"time.t_end={t_end}",
+                                                      f'scheme.ppe_source="{source}"'])
+        sim = Simulation(case, overwrite=True, quiet=True, write_output=False)
+    st = sim.state
+    fl = np.flatnonzero(st.kind[: st.n_owned] == kinds.FLUID)
+    x0 = st.x[fl].copy()
+    H, rho0, dx = sim.scene.info["water_depth"], case.physics.rho0, case.discretisation.dx
+    t, ke, perr, drift = [], [], [], []
+    failure, t0 = None, time.perf_counter()
+    while st.t < t_end - 1e-12:
+        try:
+            sim.stepper.step(st)
+        except SimulationError as e:
+            failure = str(e)
+            break
+        p_ref = rho0 * G * (H - st.x[fl, -1])
+        t.append(st.t)
+        ke.append(float(0.5 * np.sum(st.mass[fl] * np.sum(st.u[fl] ** 2, axis=1))))
+        perr.append(float(np.sqrt(np.mean((st.p[fl] - p_ref) ** 2)) / (rho0 * G * H)))
+        drift.append(float(np.max(np.linalg.norm(st.x[fl] - x0, axis=1)) / dx))
+    # kinetic energy per unit of the column's potential energy scale, so 2D and 3D compare
+    scale = float(np.sum(st.mass[fl]) * G * H)
+    return {"case": case.name, "source": source, "steps": len(t), "wall_s": time.perf_counter() - t0,
+            "failure": failure, "t": t, "ke_rel": [k / scale for k in ke], "p_err": perr, "drift_dx": drift}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--case", default="cases/hydrostatic_2d.toml")
+    ap.add_argument("--t-end", type=float, default=2.0)
+    ap.add_argument("--sources", default=",".join(SOURCES))
+    a = ap.parse_args()
+    results = [run(a.case, s, a.t_end) for s in a.sources.split(",")]
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "stability.json").write_text(json.dumps(results))
+    for r in results:
+        end = "ok" if r["failure"] is None else f"STOPPED: {r['failure'][:90]}"
+        if r["t"]:
+            print(f"{r['source']:18s} t = {r['t'][-1]:.2f} s  KE/(M g H) {r['ke_rel'][-1]:.2e}  "
+                  f"p error {100 * np.mean(r['p_err'][-50:]):.2f} %  drift {r['drift_dx'][-1]:.2f} dx  {end}")
+    _plot(results, OUT / "stability.png")
+
+
+def _plot(results, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+    for r in results:
+        ax[0].semilogy(r["t"], np.maximum(r["ke_rel"], 1e-16), label=r["source"])
+        ax[1].plot(r["t"], 100 * np.asarray(r["p_err"]), label=r["source"])
+        ax[2].plot(r["t"], r["drift_dx"], label=r["source"])
+    ax[0].set_ylabel("kinetic energy / (M g H)")
+    ax[1].set_ylabel("pressure error, % of rho g H")
+    ax[2].set_ylabel("max particle drift, dx")
+    for x in ax:
+        x.set_xlabel("t, s")
+    ax[1].set_ylim(0, 10)  # a blown-up run leaves the axes rather than flattening the others
+    ax[2].set_ylim(0, 10)
+    ax[2].axhline(0.5, color="k", lw=0.5)
+    ax[0].legend(fontsize=7)
+    fig.suptitle(results[0]["case"])
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+if __name__ == "__main__":
+    main()
