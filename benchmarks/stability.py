@@ -19,7 +19,7 @@ import numpy as np
 
 from pisph import kinds
 from pisph.case import load_case
-from pisph.diagnostics import SimulationError
+from pisph.diagnostics import SimulationError, kinetic_energy
 from pisph.runner import Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,7 +47,7 @@ def run(case_file: str, source: str, t_end: float) -> dict:
             break
         p_ref = rho0 * G * (H - st.x[fl, -1])
         t.append(st.t)
-        ke.append(float(0.5 * np.sum(st.mass[fl] * np.sum(st.u[fl] ** 2, axis=1))))
+        ke.append(kinetic_energy(st, fl))
         perr.append(float(np.sqrt(np.mean((st.p[fl] - p_ref) ** 2)) / (rho0 * G * H)))
         drift.append(float(np.max(np.linalg.norm(st.x[fl] - x0, axis=1)) / dx))
     # kinetic energy per unit of the column's potential energy scale, so 2D and 3D compare

@@ -78,7 +78,6 @@ class PressureSolver:
         self.ksp.setOptionsPrefix(PREFIX)
         self.ksp.setInitialGuessNonzero(True)
         self.ksp.setFromOptions()
-        self.ksp.setConvergenceHistory()
         self._n = None
 
     def _choose_pc(self, n_global: int) -> None:
@@ -99,7 +98,7 @@ class PressureSolver:
                 out[k] = v
         return out
 
-    def solve(self, indptr, cols, vals, b, x0, n_global: int, row_start: int) -> tuple:
+    def solve(self, indptr, cols, vals, b, x0, n_global: int) -> tuple:
         n = b.size
         t0 = time.perf_counter()
         A = PETSc.Mat().createAIJ(size=((n, n_global), (n, n_global)),
@@ -124,7 +123,7 @@ class PressureSolver:
         its = self.ksp.getIterationNumber()
         res = self.ksp.getResidualNorm()
         # the preconditioned residual can look converged while the true one is not (near-singular
-        # operators, BiCGStab breakdown): check the real thing, it costs one mat-vec
+        # operators, BiCGStab breakdown): report the true one, it costs one mat-vec
         r = bv.duplicate()
         A.mult(xv, r)
         r.aypx(-1.0, bv)

@@ -14,7 +14,7 @@ from decomposition import make_domain
 
 from . import kinds
 from .case import Case, dump_case_toml
-from .diagnostics import SimulationError, kinetic_energy
+from .diagnostics import SimulationError
 from .geometry import build_scene
 from .io.checkpoint import read_checkpoint, write_checkpoint
 from .io.probes import ProbeWriter, interpolate_probes
@@ -37,7 +37,6 @@ class RunResult:
     steps: int
     wall_s: float
     timings: dict = field(default_factory=dict)
-    history: list = field(default_factory=list)  # (t, step, dt, its, kinetic energy) per step
     particle_steps: int = 0
 
 
@@ -132,8 +131,6 @@ class Simulation:
             self._output()
         t_wall0 = time.perf_counter()
         t0_sim, steps, ps_total = st.t, 0, 0
-        history = []
-        rows = self.stepper.moving
         while st.t < case.time.t_end * (1 - 1e-12) and (max_steps is None or steps < max_steps):
             st.dt = min(st.dt, case.time.t_end - st.t) if case.time.t_end - st.t > 0.01 * st.dt else st.dt
             good = st.copy()
@@ -146,8 +143,6 @@ class Simulation:
                 raise RunFailed(f"{msg}; last good state: {path}") from e
             steps += 1
             ps_total += st.n_owned
-            rows = self.stepper.moving
-            history.append((st.t, st.step, st.dt, info.iterations, kinetic_energy(st, rows)))
             if steps % case.output.log_every == 0:
                 self._progress(info, t_wall0, t0_sim, ps_total)
             if st.t >= self.next_output - 1e-12:
@@ -160,4 +155,4 @@ class Simulation:
             self.checkpoint()
         log.info("finished: %d steps in %.2f s (%.3g Mparticle-steps/s)", steps, wall,
                  ps_total / max(wall, 1e-300) / 1e6)
-        return RunResult(self.run_dir, st, steps, wall, dict(self.stepper.timings), history, ps_total)
+        return RunResult(self.run_dir, st, steps, wall, dict(self.stepper.timings), ps_total)

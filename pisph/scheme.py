@@ -5,7 +5,7 @@ composed once from what the case declares (no SPS loop for laminar runs, no shif
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -39,7 +39,6 @@ class StepInfo:
     n_unknowns: int = 0
     n_surface: int = 0
     rebuilds: int = 0
-    timings: dict = field(default_factory=dict)
 
 
 class ISPHStep:
@@ -244,7 +243,7 @@ class ISPHStep:
         indptr, cols, vals, b = ppe.assemble(st.x, st.mass, st.rho, col, off, fix, rhs, u, qpos[u], nl,
                                              self.h, self.dwfac, self.eta2, row_start)
         self._tic("ppe_assembly", t0)
-        sol, sinfo = self.solver.solve(indptr, cols, vals, b, st.p[u], n_glob, row_start)
+        sol, sinfo = self.solver.solve(indptr, cols, vals, b, st.p[u], n_glob)
         self.timings["petsc_setup"] = self.timings.get("petsc_setup", 0.0) + sinfo.setup_s
         self.timings["petsc_solve"] = self.timings.get("petsc_solve", 0.0) + sinfo.solve_s
         known = col[:n] < 0
