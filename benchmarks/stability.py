@@ -2,7 +2,7 @@
 PPE source. The hydrostatic tank is the first stress test of issue "Fast and accurate, shown"; this is
 its short version (the long 20 000-step run takes --t-end 40).
 
-    .venv/bin/python benchmarks/stability.py [--case cases/hydrostatic_2d.toml] [--t-end 2]
+    .venv/bin/python benchmarks/stability.py [--case cases/hydrostatic_2d.toml] [--t-end 4]
 
 Writes benchmarks/results/stability.json and stability.png (one line per source).
 """
@@ -24,14 +24,17 @@ from pisph.runner import Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results"
-SOURCES = ("hs_ecs", "hs", "divergence_free", "density_invariant", "mixed")
+# SOURCE[:ALPHA]: a PPE source with the case's density relaxation, or with the one given
+SOURCES = ("hs_ecs", "hs_ecs:0", "hs", "divergence_free", "density_invariant")
 G = 9.81
 
 
-def run(case_file: str, source: str, t_end: float) -> dict:
+def run(case_file: str, variant: str, t_end: float) -> dict:
+    source, _, alpha = variant.partition(":")
+    overrides = [f'scheme.ppe_source="{source}"'] + ([f"scheme.density_relaxation={alpha}"] if alpha else [])
     with tempfile.TemporaryDirectory() as tmp:
         case = load_case(ROOT / case_file, overrides=[f"output.dir={tmp + '/run'!r}", f"time.t_end={t_end}",
-                                                      f'scheme.ppe_source="{source}"'])
+                                                      *overrides])
         sim = Simulation(case, overwrite=True, quiet=True, write_output=False)
     st = sim.state
     fl = np.flatnonzero(st.kind[: st.n_owned] == kinds.FLUID)
@@ -52,14 +55,14 @@ def run(case_file: str, source: str, t_end: float) -> dict:
         drift.append(float(np.max(np.linalg.norm(st.x[fl] - x0, axis=1)) / dx))
     # kinetic energy per unit of the column's potential energy scale, so 2D and 3D compare
     scale = float(np.sum(st.mass[fl]) * G * H)
-    return {"case": case.name, "source": source, "steps": len(t), "wall_s": time.perf_counter() - t0,
+    return {"case": case.name, "source": variant, "steps": len(t), "wall_s": time.perf_counter() - t0,
             "failure": failure, "t": t, "ke_rel": [k / scale for k in ke], "p_err": perr, "drift_dx": drift}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--case", default="cases/hydrostatic_2d.toml")
-    ap.add_argument("--t-end", type=float, default=2.0)
+    ap.add_argument("--t-end", type=float, default=4.0)
     ap.add_argument("--sources", default=",".join(SOURCES))
     a = ap.parse_args()
     results = [run(a.case, s, a.t_end) for s in a.sources.split(",")]

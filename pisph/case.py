@@ -416,9 +416,11 @@ SCHEMA: dict[str, SectionSpec] = {
         )),
         SectionSpec("scheme", "ISPH scheme options", (
             KeySpec("ppe_source", "str", "source term of the pressure Poisson equation", default="hs_ecs",
-                    choices=("density_invariant", "divergence_free", "hs", "hs_ecs", "mixed")),
-            KeySpec("mixed_alpha", "float", "alpha of the mixed source (Asai et al. 2012): HS plus "
-                    "alpha (rho0 - rho^n)/(rho0 dt^2)", default=0.01, range=Range(0.0, 1.0)),
+                    choices=("density_invariant", "divergence_free", "hs", "hs_ecs")),
+            KeySpec("density_relaxation", "float", "alpha of Asai et al. (2012): the velocity-based sources "
+                    "get + alpha (rho0 - rho^n)/(rho0 dt^2), which holds a resting fluid still (0: the pure "
+                    "sources, whose particles creep; above ~0.3 violent flows blow up)", default=0.05,
+                    range=Range(0.0, 1.0)),
             KeySpec("kernel_correction", "bool", "CISPH kernel gradient correction (the paper's 'C')",
                     default=True),
             KeySpec("free_surface", "str", "free-surface detection criterion", default="density",
@@ -428,13 +430,15 @@ SCHEMA: dict[str, SectionSpec] = {
                     default=Derived("0.9 (density); 1.5 in 2D, 2.4 in 3D (div_r)", _threshold_default),
                     range=_GT0),
             KeySpec("dummy_pressure", "str", "pressure of dummy particles: the parent's plus "
-                    "rho0 g.(r_d - r_w) in the corrector only (default), in the PPE matrix too, "
-                    "or the paper's zero gradient",
-                    default="corrector_hydrostatic",
+                    "rho0 g.(r_d - r_w) in the PPE matrix and the corrector (default: the hydrostatic "
+                    "Neumann condition, with the wall-normal part of g dt taken out of the source), in the "
+                    "corrector only, or the paper's zero gradient",
+                    default="hydrostatic",
                     choices=("corrector_hydrostatic", "hydrostatic", "zero_gradient")),
-            KeySpec("pressure_gradient", "str", "pressure gradient: the symmetric form of eq. (10), or the "
-                    "difference form, blind to the pressure level (periodic and closed flows)",
-                    default="symmetric", choices=("symmetric", "difference")),
+            KeySpec("pressure_gradient", "str", "pressure gradient: the difference form, exact for a linear "
+                    "pressure with the correction (default; a resting tank stays at rest), or the symmetric "
+                    "form of eq. (10), which conserves momentum but pushes the free surface",
+                    default="difference", choices=("symmetric", "difference")),
             KeySpec("position_update", "str", "position update", default="centred",
                     choices=("centred", "mps")),
             KeySpec("shifting", "str", "particle shifting: none (the paper) or the Fickian shift of "
@@ -442,6 +446,9 @@ SCHEMA: dict[str, SectionSpec] = {
                     choices=("none", "fickian")),
             KeySpec("shifting_coefficient", "float", "A in dr = -A h |u| dt grad C", default=2.0,
                     range=Range(0.0, 10.0, lo_strict=True)),
+            KeySpec("laplacian", "str", "PPE Laplacian: eq. (13) of the paper, or eq. (13) made exact for "
+                    "linear fields with the corrected gradient (first-order consistent)", default="eq13",
+                    choices=("eq13", "consistent")),
             KeySpec("eta2_factor", "float", "eta^2 = eta2_factor * h^2 in the SPH Laplacian", default=0.01,
                     range=Range(0.0, 0.1, lo_strict=True)),
         ), (Constraint("free_surface_threshold",
@@ -567,7 +574,7 @@ class Physics:
 @dataclass(frozen=True)
 class Scheme:
     ppe_source: str
-    mixed_alpha: float
+    density_relaxation: float
     kernel_correction: bool
     free_surface: str
     free_surface_threshold: float
@@ -576,6 +583,7 @@ class Scheme:
     position_update: str
     shifting: str
     shifting_coefficient: float
+    laplacian: str
     eta2_factor: float
 
 

@@ -169,13 +169,15 @@ def viscous_sps_accel(x, u, mass, rho, tau, query, offsets, indices, h, dwfac, n
 
 
 @njit(parallel=True, cache=True)
-def pressure_accel(x, p, mass, rho, lcorr, is_fs, query, offsets, indices, h, dwfac, corrected, symmetric,
-                   out):
+def pressure_accel(x, p, mass, rho, rho0, lcorr, is_fs, skip, query, offsets, indices, h, dwfac, corrected,
+                   symmetric, out):
     """-(grad P / rho)_i by the symmetric form of Wang et al. 2018 eq. (10),
     sum_j M_j (P_i/rho_i^2 + P_j/rho_j^2) grad_i W_ij; with ``corrected`` the gradient is the
     antisymmetrised corrected one 0.5 (L_i + L_j) grad_i W_ij (SPEC 3.2), which keeps momentum exact.
-    ``symmetric`` false: the difference form (1/rho_i) sum_j V_j (P_j - P_i) grad_i W_ij, blind to the
-    pressure level (Cummins & Rudman 1999), for closed and periodic flows.
+    ``symmetric`` false: the difference form (1/rho0_i) sum_j V_j (P_j - P_i) L_i grad_i W_ij, exact for a
+    linear pressure; it divides by the reference density, because near the free surface the summation
+    density is a truncation artefact (0.8 rho0 on the surface) and not the fluid's inertia.
+    Neighbours with ``skip[j]`` (dry walls, see ``ISPHStep._gradient_support``) are left out.
     """
     dim = x.shape[1]
     h_inv = 1.0 / h
@@ -186,6 +188,8 @@ def pressure_accel(x, p, mass, rho, lcorr, is_fs, query, offsets, indices, h, dw
         pi = p[i] / (rho[i] * rho[i])
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
+            if skip[j]:
+                continue
             r2 = dist2(x, i, j)
             if r2 >= r2max or r2 < 1e-24:
                 continue
@@ -193,7 +197,7 @@ def pressure_accel(x, p, mass, rho, lcorr, is_fs, query, offsets, indices, h, dw
             if symmetric:
                 c = mass[j] * (pi + p[j] / (rho[j] * rho[j])) * dwdr(r, h_inv, dwfac) / r
             else:
-                c = mass[j] / (rho[j] * rho[i]) * (p[j] - p[i]) * dwdr(r, h_inv, dwfac) / r
+                c = mass[j] / (rho[j] * rho0[i]) * (p[j] - p[i]) * dwdr(r, h_inv, dwfac) / r
             if corrected:
                 # the difference form and surface particles keep their own L_i: first-order exact
                 wj = 0.0 if (is_fs[i] or not symmetric) else 0.5

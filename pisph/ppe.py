@@ -10,25 +10,28 @@ import numpy as np
 from numba import njit, prange
 
 from . import kinds
-from .kernel import dist2
+from .kernel import dist2, dwdr
 from .operators import ppe_weight
 
-SOURCES = ("density_invariant", "divergence_free", "hs", "hs_ecs", "mixed")
+SOURCES = ("density_invariant", "divergence_free", "hs", "hs_ecs")
 
 
-def rhs(source: str, dt: float, rho_star, rho0, sig_star, div_star, eps_n, sig_n, alpha: float = 0.0):
-    """Right-hand sides RHS_i of L(P)_i = RHS_i (SPEC 3.3, 3.5), for the arrays given (owned rows)."""
+def rhs(source: str, dt: float, rho_star, rho0, sig_star, div_star, eps_n, sig_n, relaxation: float = 0.0):
+    """Right-hand sides RHS_i of L(P)_i = RHS_i (SPEC 3.3, 3.5), for the arrays given (owned rows).
+    ``relaxation`` alpha adds the relaxed density invariance -alpha eps^n / dt^2 of Asai et al. (2012,
+    SPEC 3.3 S3) to the velocity-based sources: they see only rates, and at rest the ECS term vanishes
+    (both its coefficients carry sig^n), so nothing else pulls a slowly drifting particle back."""
     if source == "density_invariant":  # Shao & Lo 2003
         return (rho0 - rho_star) / (rho0 * dt * dt)
     if source == "divergence_free":  # Cummins & Rudman 1999
-        return div_star / dt
-    if source == "hs":  # Khayyer, Gotoh & Shao 2009: rate of the summation density at r*
-        return -sig_star / dt
-    if source == "hs_ecs":  # Khayyer & Gotoh 2011 ECS, SPH translation of SPEC 3.5
-        return -(sig_star + np.abs(eps_n) * sig_n + np.abs(sig_n) * eps_n) / dt
-    if source == "mixed":  # Asai et al. 2012 (SPEC 3.3 S3): HS plus a relaxed density invariance
-        return -sig_star / dt - alpha * eps_n / (dt * dt)
-    raise ValueError(f"unknown PPE source {source!r}; allowed: {', '.join(SOURCES)}")
+        out = div_star / dt
+    elif source == "hs":  # Khayyer, Gotoh & Shao 2009: rate of the summation density at r*
+        out = -sig_star / dt
+    elif source == "hs_ecs":  # Khayyer & Gotoh 2011 ECS, SPH translation of SPEC 3.5
+        out = -(sig_star + np.abs(eps_n) * sig_n + np.abs(sig_n) * eps_n) / dt
+    else:
+        raise ValueError(f"unknown PPE source {source!r}; allowed: {', '.join(SOURCES)}")
+    return out - relaxation * eps_n / (dt * dt) if relaxation else out
 
 
 def number_unknowns(kind, free_surface, n_owned, row_start, cell_key=None):
@@ -64,11 +67,37 @@ def fold_dummies(kind, x, rho0, parent, col, off, fix, g, hydrostatic, owned_onl
         fix[d] = fix[w] + b
 
 
+@njit(inline="always", cache=True)
+def _first_moment(x, mass, rho, lcorr, i, a, offsets, indices, h_inv, dwfac, eta2, r2max):
+    """q_i = L_i^T sum_j a_ij (r_j - r_i): what eq. (13) reads into a linear field on a truncated support.
+    Subtracting q_i . (corrected gradient) makes the Laplacian exact for linear fields (first-order
+    consistent, Schwaiger 2008 / Fatehi & Manzari 2011), so a hydrostatic pressure solves the PPE right up
+    to the free surface instead of sagging below it."""
+    dim = x.shape[1]
+    c0 = c1 = c2 = 0.0
+    for k in range(offsets[a], offsets[a + 1]):
+        j = indices[k]
+        r2 = dist2(x, i, j)
+        if r2 >= r2max or r2 < 1e-24:
+            continue
+        aij = ppe_weight(np.sqrt(r2), r2, mass[j], rho[i], rho[j], h_inv, dwfac, eta2)
+        c0 += aij * (x[j, 0] - x[i, 0])
+        c1 += aij * (x[j, 1] - x[i, 1])
+        if dim == 3:
+            c2 += aij * (x[j, 2] - x[i, 2])
+    if dim == 2:
+        return (lcorr[i, 0, 0] * c0 + lcorr[i, 1, 0] * c1, lcorr[i, 0, 1] * c0 + lcorr[i, 1, 1] * c1, 0.0)
+    return (lcorr[i, 0, 0] * c0 + lcorr[i, 1, 0] * c1 + lcorr[i, 2, 0] * c2,
+            lcorr[i, 0, 1] * c0 + lcorr[i, 1, 1] * c1 + lcorr[i, 2, 1] * c2,
+            lcorr[i, 0, 2] * c0 + lcorr[i, 1, 2] * c1 + lcorr[i, 2, 2] * c2)
+
+
 @njit(parallel=True, cache=True)
 def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, dwfac, eta2,
-          row_start, raw_ptr, raw_col, raw_val, nnz, b):
+          row_start, lcorr, skip, consistent, raw_ptr, raw_col, raw_val, nnz, b):
     h_inv = 1.0 / h
     r2max = 4.0 * h * h
+    dim = x.shape[1]
     for r in prange(rows.size):
         i = rows[r]
         a = qpos[r]
@@ -78,12 +107,20 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, d
         diag = 0.0
         bi = rhs_v[r]
         m = 1
+        q0 = q1 = q2 = 0.0
+        if consistent:
+            q0, q1, q2 = _first_moment(x, mass, rho, lcorr, i, a, offsets, indices, h_inv, dwfac, eta2, r2max)
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
             r2 = dist2(x, i, j)
             if r2 >= r2max or r2 < 1e-24:
                 continue
-            aij = ppe_weight(np.sqrt(r2), r2, mass[j], rho[i], rho[j], h_inv, dwfac, eta2)
+            rr = np.sqrt(r2)
+            aij = ppe_weight(rr, r2, mass[j], rho[i], rho[j], h_inv, dwfac, eta2)
+            if consistent and not skip[j]:
+                d2 = x[i, 2] - x[j, 2] if dim == 3 else 0.0
+                qr = q0 * (x[i, 0] - x[j, 0]) + q1 * (x[i, 1] - x[j, 1]) + q2 * d2
+                aij -= mass[j] / rho[j] * dwdr(rr, h_inv, dwfac) / rr * qr
             cj = col[j]
             if cj < 0:
                 bi -= aij * fix[j]
@@ -154,9 +191,17 @@ def _compact(raw_ptr, raw_col, raw_val, nnz, sign):
     return indptr, cols, vals
 
 
-def assemble(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl, h, dwfac, eta2, row_start):
+def assemble(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl, h, dwfac, eta2, row_start, lcorr=None,
+             skip=None):
     """CSR (indptr, global cols, values) and b of A P = b, A = -L, b = -RHS, for the owned unknowns
-    ``rows`` (particle indices, in row order); ``qpos[r]`` is the row of ``rows[r]`` in ``nl``."""
+    ``rows`` (particle indices, in row order); ``qpos[r]`` is the row of ``rows[r]`` in ``nl``.
+    With ``lcorr`` (the correction matrices L_i, built without the neighbours flagged in ``skip``) the
+    Laplacian is the first-order consistent one."""
+    consistent = lcorr is not None
+    if not consistent:
+        lcorr = np.zeros((1, x.shape[1], x.shape[1]))
+    if skip is None:
+        skip = np.zeros(x.shape[0], np.bool_)
     counts = nl.offsets[qpos + 1] - nl.offsets[qpos] + 1
     raw_ptr = np.zeros(rows.size + 1, np.int64)
     np.cumsum(counts, out=raw_ptr[1:])
@@ -165,6 +210,6 @@ def assemble(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl, h, dwfac, et
     nnz = np.empty(rows.size, np.int64)
     b = np.empty(rows.size)
     _rows(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl.offsets, nl.indices, h, dwfac, eta2,
-          row_start, raw_ptr, raw_col, raw_val, nnz, b)
+          row_start, lcorr, skip, consistent, raw_ptr, raw_col, raw_val, nnz, b)
     indptr, cols, vals = _compact(raw_ptr, raw_col, raw_val, nnz, -1.0)
     return indptr, cols, vals, -b

@@ -30,6 +30,8 @@ class Work:
     x_n: np.ndarray  # r^n of the moving particles
     u_n: np.ndarray  # u^n of the moving particles
     x_star: np.ndarray  # r* of the moving particles
+    dt: float
+    u_src: np.ndarray | None = None  # the velocity the PPE source reads
 
 
 @dataclass
@@ -53,6 +55,8 @@ class ISPHStep:
         self.accel = self.g + np.asarray(case.physics.body_force, float)
         self.sps = case.physics.turbulence == "sps"
         self.correct = case.scheme.kernel_correction
+        self.consistent = case.scheme.laplacian == "consistent"
+        self.hydrostatic_neumann = case.scheme.dummy_pressure == "hydrostatic"
         self.shift = case.scheme.shifting != "none"
         self.symmetric = case.scheme.pressure_gradient == "symmetric"
         # the summation density of a full lattice (0.9998 rho0 in 2D, 1.0008 rho0 in 3D, SPEC 1): the
@@ -122,6 +126,7 @@ class ISPHStep:
         self._density_at_star(st, wk)
         t0 = self._tic("forces", t0)
         fs, n_fs, pin = self._free_surface(st, wk)
+        self._gradient_support(st, wk, fs)
         sinfo, n_glob = self._pressure(st, wk, fs, n_fs, pin, dt)
         t0 = time.perf_counter()
         self._correct(st, wk, fs, dt)
@@ -166,26 +171,46 @@ class ISPHStep:
         st.u[mv] = u_n + dt * (acc[mv] + self.accel)
         st.x[mv] = x_n + dt * st.u[mv]
         dom.refresh(st, ("x", "u"))
-        return Work(rho_n, sig_n, eps_n, None, None, None, None, x_n, u_n, st.x[mv].copy())
+        return Work(rho_n, sig_n, eps_n, None, None, None, None, x_n, u_n, st.x[mv].copy(), dt)
 
     def _density_at_star(self, st, wk: Work) -> None:
-        """Step 5: summation density, HS rate, div r and the correction matrix at r*."""
-        nl, n, dom, case = self.nl, st.n_owned, self.domain, self.case
+        """Step 5: summation density, HS rate and div r at r*."""
+        nl, dom = self.nl, self.domain
         rows = self.rows
         rho_s = st.rho.copy()
         wk.sig_s, wk.divr, wk.wet = np.zeros(st.n), np.zeros(st.n), np.zeros(st.n)
-        operators.density_rate(st.x, st.u, st.mass, st.rho, st.rho0, st.kind, rows, nl.offsets, nl.indices,
+        u_src = st.u
+        if self.hydrostatic_neumann:
+            # the dummies' hydrostatic offset already is the Neumann condition dP/dn = rho0 g.n; the
+            # wall-normal part of g dt in u* would count it twice
+            u_src = st.u.copy()
+            u_src[kinds.mask(st.kind, kinds.MOVING)] -= wk.dt * self.g
+        operators.density_rate(st.x, u_src, st.mass, st.rho, st.rho0, st.kind, rows, nl.offsets, nl.indices,
                                self.h, self.wfac, self.dwfac, rho_s, wk.sig_s, wk.divr, wk.wet)
         st.rho[rows] = rho_s[rows]
         dom.refresh(st, ("rho",))
-        if self.correct:
+        wk.u_src = u_src
+
+    def _gradient_support(self, st, wk: Work, fs) -> None:
+        """The correction matrix at r*, without the dry and waterline wall particles (and their dummies):
+        they hold P = 0, the air's pressure, so a fluid particle near the wall at the water line would
+        otherwise average the hydrostatic slope below with the flat air above, as no particle in the open
+        surface does, and be pushed along the wall. The divergence-free source comes after, as it reads L."""
+        nl, n, dom, case = self.nl, st.n_owned, self.domain, self.case
+        rows = self.rows
+        self.skip = np.zeros(st.n, np.bool_)
+        self.skip[self.solid] = fs[self.solid]
+        self.skip[self.dummies] = self.skip[self.parent[self.dummies]]
+        dom.refresh_array(self.skip, n)
+        if self.correct or self.consistent:
             operators.correction_matrix(st.x, st.mass, st.rho, rows, nl.offsets, nl.indices, self.h,
-                                        self.dwfac, 1e-3, np.zeros(st.n, np.bool_), self.lcorr)
+                                        self.dwfac, 1e-3, self.skip, self.lcorr)
             dom.refresh_array(self.lcorr, n)
+        u_src = wk.u_src
         if case.scheme.ppe_source == "divergence_free":
             if self.correct:
                 wk.div_s = np.zeros(st.n)
-                operators.corrected_divergence(st.x, st.u, st.mass, st.rho, self.lcorr, rows, nl.offsets,
+                operators.corrected_divergence(st.x, u_src, st.mass, st.rho, self.lcorr, rows, nl.offsets,
                                                nl.indices, self.h, self.dwfac, wk.div_s)
             else:
                 wk.div_s = divergence_from_sig(wk.sig_s, st.rho0, st.rho)
@@ -237,11 +262,12 @@ class ISPHStep:
         rho_ref = st.rho0[u] * self.lattice_density
         rhs = ppe.rhs(case.scheme.ppe_source, dt, st.rho[u], rho_ref, wk.sig_s[u],
                       None if wk.div_s is None else wk.div_s[u], wk.eps_n[u], wk.sig_n[u],
-                      case.scheme.mixed_alpha)
+                      case.scheme.density_relaxation)
         if pin >= 0 or n_fs == 0:  # a pure-Neumann problem is solvable only for a mean-free source
             rhs -= dom.allreduce(float(rhs.sum())) / max(n_glob, 1)
         indptr, cols, vals, b = ppe.assemble(st.x, st.mass, st.rho, col, off, fix, rhs, u, qpos[u], nl,
-                                             self.h, self.dwfac, self.eta2, row_start)
+                                             self.h, self.dwfac, self.eta2, row_start,
+                                             self.lcorr if self.consistent else None, self.skip)
         self._tic("ppe_assembly", t0)
         sol, sinfo = self.solver.solve(indptr, cols, vals, b, st.p[u], n_glob)
         self.timings["petsc_setup"] = self.timings.get("petsc_setup", 0.0) + sinfo.setup_s
@@ -262,8 +288,8 @@ class ISPHStep:
         nl, case = self.nl, self.case
         mv, mv_off = self._moving_rows()
         acc_p = np.zeros((st.n, self.dim))
-        operators.pressure_accel(st.x, st.p, st.mass, st.rho, self.lcorr, fs, mv, mv_off, nl.indices, self.h,
-                                 self.dwfac, self.correct, self.symmetric, acc_p)
+        operators.pressure_accel(st.x, st.p, st.mass, st.rho, st.rho0, self.lcorr, fs, self.skip, mv, mv_off,
+                                 nl.indices, self.h, self.dwfac, self.correct, self.symmetric, acc_p)
         st.u[mv] = st.u[mv] + dt * acc_p[mv]
         if case.scheme.position_update == "centred":  # Shao & Lo 2003
             st.x[mv] = wk.x_n + 0.5 * dt * (wk.u_n + st.u[mv])

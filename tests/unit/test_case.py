@@ -95,7 +95,7 @@ def test_minimal_case_loads_with_defaults(tmp_path, gtype, dim):
     s = c.scheme
     assert (s.ppe_source, s.kernel_correction, s.free_surface, s.free_surface_threshold) == \
         ("hs_ecs", True, "density", 0.9)
-    assert (s.dummy_pressure, s.position_update, s.shifting) == ("corrector_hydrostatic", "centred", "none")
+    assert (s.dummy_pressure, s.position_update, s.shifting) == ("hydrostatic", "centred", "none")
     assert (s.shifting_coefficient, s.eta2_factor) == (2.0, 0.01)
     t = c.time
     assert (t.t_end, t.cfl, t.dt_max, t.dt_min) == (1.0, 0.2, math.inf, 1e-7)

@@ -276,16 +276,17 @@ def hydrostatic(c, g=9.81, depth=2.0):
     return RHO0 * g * (depth - c.x[:, -1]), g
 
 
-def paccel(c, p, lcorr, corrected, symmetric=True, mass=None, rho=None):
+def paccel(c, p, lcorr, corrected, symmetric=True, mass=None, rho=None, skip=None):
     """operators.pressure_accel: ``symmetric`` True is eq. (10)'s symmetric form, False the difference
-    form (1/rho_i) sum_j V_j (P_j - P_i) grad_i W_ij."""
+    form (1/rho0_i) sum_j V_j (P_j - P_i) grad_i W_ij."""
     mass = c.mass if mass is None else mass
     rho = c.rho if rho is None else rho
     lcorr = np.zeros((c.n, c.dim, c.dim)) if lcorr is None else lcorr
+    skip = np.zeros(c.n, np.bool_) if skip is None else skip
     out = np.full((c.n, c.dim), np.nan)
     is_fs = np.zeros(c.n, np.bool_)
-    operators.pressure_accel(c.x, p, mass, rho, lcorr, is_fs, *nlargs(c), H, c.dwfac, corrected, symmetric,
-                             out)
+    operators.pressure_accel(c.x, p, mass, rho, np.full(c.n, RHO0), lcorr, is_fs, skip, *nlargs(c), H,
+                             c.dwfac, corrected, symmetric, out)
     return out
 
 
@@ -359,6 +360,30 @@ def test_pressure_accel_difference_form_hydrostatic(dim):
     acc_c = paccel(c, p, corr_matrix(c), True, symmetric=False)
     np.testing.assert_allclose(acc_c[c.deep, -1], g, rtol=1e-3)
     np.testing.assert_allclose(acc_c[c.deep, :-1], 0.0, atol=1e-3 * g)
+
+
+@pytest.mark.parametrize("dim", DIMS)
+def test_pressure_accel_difference_form_exact_on_truncated_supports(dim):
+    # a resting tank stays at rest only if -grad P / rho0 = g holds up to the free surface and the walls:
+    # the corrected difference form is exact for a linear P on every row, truncated supports included, and
+    # even where the summation density falls short of rho0 (it divides by rho0; V_j enters L_j's own sum
+    # the same way), down to the corner rows of the cloud, whose M is still invertible at det_min = 1e-8.
+    c = cloud(dim, 0.1)
+    p, g = hydrostatic(c)
+    rho = c.rho * np.random.default_rng(4).uniform(0.8, 1.0, c.n)
+    lcorr = np.zeros((c.n, dim, dim))
+    no_skip = np.zeros(c.n, np.bool_)
+    operators.correction_matrix(c.x, c.mass, rho, *nlargs(c), H, c.dwfac, 1e-8, no_skip, lcorr)
+    acc = paccel(c, p, lcorr, True, symmetric=False, rho=rho)
+    expect = np.zeros(dim)
+    expect[-1] = g
+    np.testing.assert_allclose(acc, np.broadcast_to(expect, acc.shape), atol=1e-9 * g)
+    # a neighbour left out of both L and the sum does not count: set the top third's pressure to zero
+    # (air over a waterline) and skip it; the rows below it still see exactly g
+    top = c.x[:, -1] > np.quantile(c.x[:, -1], 0.67)
+    operators.correction_matrix(c.x, c.mass, rho, *nlargs(c), H, c.dwfac, 1e-8, top, lcorr)
+    acc_s = paccel(c, np.where(top, 0.0, p), lcorr, True, symmetric=False, rho=rho, skip=top)
+    np.testing.assert_allclose(acc_s[~top], np.broadcast_to(expect, acc_s[~top].shape), atol=1e-9 * g)
 
 
 # ----------------------------------------------------------------------------------- velocity_gradient

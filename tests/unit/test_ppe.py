@@ -292,13 +292,43 @@ def test_isolated_unknown_pin_has_positive_diagonal():
 
 def test_sources_push_against_compression():
     """Every source turns compression (rho above rho0, or a compressing rate) into a negative RHS, i.e. a
-    local pressure maximum (SPEC 3.3/3.5 sign checks); the mixed source adds alpha eps / dt^2."""
+    local pressure maximum (SPEC 3.3/3.5 sign checks); the density relaxation adds -alpha eps / dt^2 to
+    the velocity-based ones (Asai et al. 2012) and leaves the density-invariant one alone."""
     dt, rho0 = 1e-3, np.full(3, 1000.0)
     eps = np.array([0.01, 0.0, 0.01])
     sig = np.array([0.0, 2.0, 2.0])
     rho = rho0 * (1 + eps)
     for source in ppe.SOURCES:
-        r = ppe.rhs(source, dt, rho, rho0, sig, -sig, eps, sig, 0.05)
-        assert np.all(r <= 0.0) and np.any(r < 0.0), source
-    mixed = ppe.rhs("mixed", dt, rho, rho0, sig, -sig, eps, sig, 0.05)
-    np.testing.assert_allclose(mixed, -sig / dt - 0.05 * eps / dt**2)
+        for alpha in (0.0, 0.05):
+            r = ppe.rhs(source, dt, rho, rho0, sig, -sig, eps, sig, alpha)
+            assert np.all(r <= 0.0) and np.any(r < 0.0), source
+    for source in ("divergence_free", "hs", "hs_ecs"):
+        np.testing.assert_allclose(ppe.rhs(source, dt, rho, rho0, sig, -sig, eps, sig, 0.05),
+                                   ppe.rhs(source, dt, rho, rho0, sig, -sig, eps, sig) - 0.05 * eps / dt**2)
+    np.testing.assert_array_equal(ppe.rhs("density_invariant", dt, rho, rho0, sig, -sig, eps, sig, 0.05),
+                                  ppe.rhs("density_invariant", dt, rho, rho0, sig, -sig, eps, sig))
+
+
+@pytest.mark.parametrize("laplacian", ["eq13", "consistent"])
+def test_consistent_laplacian_exact_for_hydrostatic_pressure(laplacian):
+    """With the corrected gradient subtracted (ppe._first_moment), the PPE operator is exact for a linear
+    field on the truncated supports under the free surface, so P = rho g (H - z) solves L(P) = 0 there;
+    eq. (13) alone reads a spurious source of ~0.06 g / dx into it in the layer below the surface."""
+    b = box(modes=(CLOSED, OPEN_HI))
+    H_top = b["x"][b["top"], 1].max()
+    p_lin = RHO0 * 9.81 * (H_top - b["x"][:, 1])
+    col, rows, off, fix = setup(b, b["top"].copy(), hydrostatic=True, fix_values=np.where(b["top"], p_lin, 0))
+    lcorr = None
+    if laplacian == "consistent":
+        lcorr = np.zeros((b["n"], 2, 2))
+        operators.correction_matrix(b["x"], b["mass"], b["rho"], np.arange(b["n"]), b["nl"].offsets,
+                                    b["nl"].indices, H, b["dwfac"], 1e-3, np.zeros(b["n"], np.bool_), lcorr)
+    indptr, cols, vals, rhs_b = ppe.assemble(b["x"], b["mass"], b["rho"], col, off, fix, np.zeros(rows.size),
+                                             rows, rows.copy(), b["nl"], H, b["dwfac"], ETA2, 0, lcorr)
+    residual = dense(indptr, cols, vals, rows.size) @ p_lin[rows] - rhs_b  # = -L(p_lin) on each row
+    scale = 9.81 / DX  # L(P) is div(grad P / rho): a pressure error of rho g dx in one layer gives g / dx
+    below_surface = np.abs(b["x"][rows, 1] - (H_top - DX)) < 1e-9
+    if laplacian == "consistent":
+        assert np.abs(residual).max() < 1e-9 * scale
+    else:
+        assert np.abs(residual[below_surface]).max() > 0.02 * scale
