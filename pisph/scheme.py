@@ -199,9 +199,10 @@ class ISPHStep:
         nl, n, dom, case = self.nl, st.n_owned, self.domain, self.case
         rows = self.rows
         self.skip = np.zeros(st.n, np.bool_)
-        self.skip[self.solid] = fs[self.solid]
-        self.skip[self.dummies] = self.skip[self.parent[self.dummies]]
-        dom.refresh_array(self.skip, n)
+        if not self.symmetric:
+            self.skip[self.solid] = fs[self.solid]
+            self.skip[self.dummies] = self.skip[self.parent[self.dummies]]
+            dom.refresh_array(self.skip, n)
         if self.correct or self.consistent:
             operators.correction_matrix(st.x, st.mass, st.rho, rows, nl.offsets, nl.indices, self.h,
                                         self.dwfac, 1e-3, self.skip, self.lcorr)

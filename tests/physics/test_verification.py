@@ -40,9 +40,9 @@ def test_hydrostatic_tank_stays_at_rest(name, tmp_path):
     """SPEC 12 test 3 / the issue: after 1 s the pressure is rho g (H - z) within 2 % of rho g H
     (relative L2) at every step of the last 0.1 s, and no particle has moved more than 0.5 dx.
     Measured at the quick resolution: 0.10 % and 0.11 dx in 2D, 0.14 % and 0.10 dx in 3D. Each of the
-    three defaults that make this hold fails it alone: the symmetric pressure gradient or the paper's
-    zero-offset dummies let particles through the side walls within 0.7 s, and without the density
-    relaxation the tank blows up after 1.2 s (benchmarks/stability.py)."""
+    three defaults that make this hold fails it alone: with the symmetric pressure gradient particles
+    drift 2.5 dx in 1 s, with the paper's zero-offset dummies they leave through the side walls within
+    0.6 s, and without the density relaxation the tank blows up after 1.2 s (benchmarks/stability.py)."""
     st, errors, disp = run_tank(name, tmp_path)
     assert st.t == pytest.approx(1.0, abs=1e-9)
     assert errors.max() < 0.02, f"pressure error up to {errors.max():.4f} of rho g H"
