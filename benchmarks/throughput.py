@@ -80,10 +80,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps-3d", type=int, default=20)
     ap.add_argument("--quick", action="store_true", help="coarse, for a smoke test of the script")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="case override for both runs, e.g. --set solver.pc_reuse=1")
     a = ap.parse_args()
-    dam = ["discretisation.dx=0.05"] if a.quick else []
-    tank = ["geometry.length=0.4", "geometry.width=0.4", "geometry.water_depth=0.3"] if a.quick else \
-        ["geometry.length=0.8", "geometry.width=0.8", "geometry.water_depth=0.5", "geometry.height=0.56"]
+    dam = (["discretisation.dx=0.05"] if a.quick else []) + a.set
+    small = ["geometry.length=0.4", "geometry.width=0.4", "geometry.water_depth=0.3"]
+    large = ["geometry.length=0.8", "geometry.width=0.8", "geometry.water_depth=0.5", "geometry.height=0.56"]
+    tank = (small if a.quick else large) + a.set
     results = [measure("cases/dam_break_2d.toml", dam + ["time.t_end=0.6"], None),
                measure("cases/hydrostatic_3d.toml", tank, a.steps_3d)]
     meta = {"machine": platform.node(), "python": platform.python_version(), "numba_threads": _threads(),

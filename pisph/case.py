@@ -473,6 +473,9 @@ SCHEMA: dict[str, SectionSpec] = {
                     range=Range(0.0, 1.0, lo_strict=True, hi_strict=True)),
             KeySpec("atol", "float", "absolute tolerance", default=1e-9, range=_GT0),
             KeySpec("max_it", "int", "iteration limit", default=2000, range=Range(1, 100000)),
+            KeySpec("pc_reuse", "int", "keep the preconditioner for up to this many solves (rebuilt sooner "
+                    "when the unknowns change or the iterations double); 1 rebuilds it every step",
+                    default=5, range=Range(1, 1000)),
             KeySpec("petsc", "options",
                     "extra PETSc options: name (without -ppe_ and dash) = str/int/float/bool", default={}),
         )),
@@ -607,6 +610,7 @@ class SolverConfig:
     rtol: float
     atol: float
     max_it: int
+    pc_reuse: int
     petsc: tuple[tuple[str, str], ...]
 
 

@@ -79,6 +79,10 @@ class PressureSolver:
         self.ksp.setInitialGuessNonzero(True)
         self.ksp.setFromOptions()
         self._n = None
+        self.pc_reuse = solver_cfg.pc_reuse
+        self._age = 0  # solves since the preconditioner was built
+        self._its_built = 0  # iterations of the first solve with it
+        self._its_last = 0
 
     def _choose_pc(self, n_global: int) -> None:
         pc = self.ksp.getPC()
@@ -98,6 +102,20 @@ class PressureSolver:
                 out[k] = v
         return out
 
+    def invalidate(self) -> None:
+        """Build the preconditioner afresh at the next solve."""
+        self._age = self.pc_reuse
+
+    def _run(self, A, bv, xv, rebuild: bool):
+        # the last AMG hierarchy or ILU factor is a good preconditioner for the next step's matrix, which
+        # differs by the particles' small motion; its set-up is a third of a 3D step
+        self.ksp.getPC().setReusePreconditioner(not rebuild)
+        self.ksp.setOperators(A)
+        self.ksp.setUp()
+        t1 = time.perf_counter()
+        self.ksp.solve(bv, xv)
+        return t1, time.perf_counter(), self.ksp.getConvergedReason()
+
     def solve(self, indptr, cols, vals, b, x0, n_global: int) -> tuple:
         n = b.size
         t0 = time.perf_counter()
@@ -109,19 +127,24 @@ class PressureSolver:
         xv = A.createVecRight()
         bv.setArray(b)
         xv.setArray(x0)
-        if self._n != (n, n_global):  # PETSc cannot resize a KSP's operators in place
+        rebuild = self._n != (n, n_global)
+        if rebuild:  # PETSc cannot resize a KSP's operators in place
             self.ksp.reset()
             self._n = (n, n_global)
             if self.auto:
                 self._choose_pc(n_global)
-        self.ksp.setOperators(A)
-        self.ksp.setUp()
-        t1 = time.perf_counter()
-        self.ksp.solve(bv, xv)
-        t2 = time.perf_counter()
-        reason = self.ksp.getConvergedReason()
+        rebuild = rebuild or self._age >= self.pc_reuse or self._its_last > 2 * self._its_built + 2
+        t1, t2, reason = self._run(A, bv, xv, rebuild)
+        if reason < 0 and not rebuild:  # a stale preconditioner is no reason to stop the run
+            rebuild = True
+            xv.setArray(x0)
+            t1, t2, reason = self._run(A, bv, xv, True)  # the failed try counts as set-up time
         its = self.ksp.getIterationNumber()
         res = self.ksp.getResidualNorm()
+        self._age = 1 if rebuild else self._age + 1
+        self._its_last = its
+        if rebuild:
+            self._its_built = its
         # the preconditioned residual can look converged while the true one is not (near-singular
         # operators, BiCGStab breakdown): report the true one, it costs one mat-vec
         r = bv.duplicate()

@@ -100,11 +100,12 @@ class Simulation:
         self.next_output += self.case.output.every
 
     def checkpoint(self, st=None) -> Path:
-        """Write ``st`` (default: the live state, after a neighbour rebuild, which a restart repeats, so
-        that a serial restart continues bit-for-bit)."""
+        """Write ``st`` (default: the live state, after a neighbour rebuild and with a fresh preconditioner
+        next step, which a restart repeats, so that a serial restart continues bit-for-bit)."""
         if st is None:
             st = self.state
             self.stepper.rebuild(st)
+            self.solver.invalidate()
         st.extra["snap_index"] = self.snapshots.index
         st.extra["next_output"] = self.next_output
         st.extra["next_checkpoint"] = self.next_checkpoint

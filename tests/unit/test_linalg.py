@@ -1,0 +1,65 @@
+"""The PETSc pressure solver (pisph.linalg): warm start, preconditioner reuse across steps, true residual."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from pisph.linalg import PressureSolver
+
+
+def poisson_1d(n, shift):
+    """A diagonally dominant tridiagonal matrix in CSR, perturbed by ``shift`` (a step's particle motion)."""
+    rows, cols, vals = [], [], []
+    for i in range(n):
+        for j, v in ((i - 1, -1.0 - shift), (i, 2.05 + shift * np.sin(i)), (i + 1, -1.0 + shift)):
+            if 0 <= j < n:
+                rows.append(i)
+                cols.append(j)
+                vals.append(v)
+    indptr = np.searchsorted(rows, np.arange(n + 1)).astype(np.int32)
+    a = np.zeros((n, n))
+    a[rows, cols] = vals
+    return indptr, np.array(cols, np.int32), np.array(vals), a
+
+
+def cfg(pc_reuse, pc_type="ilu"):
+    return SimpleNamespace(ksp_type="bcgs", pc_type=pc_type, rtol=1e-10, atol=1e-14, max_it=500,
+                           pc_reuse=pc_reuse, petsc=())
+
+
+@pytest.mark.parametrize("pc_type", ["ilu", "hypre"])
+def test_reused_preconditioner_still_solves_each_new_matrix(pc_type):
+    # a preconditioner kept for 4 solves must not change the answer: each step's own matrix is solved to
+    # the tolerance (checked against numpy), as with a fresh one
+    n = 200
+    rng = np.random.default_rng(1)
+    fresh, kept = PressureSolver(cfg(1, pc_type), dim=2), PressureSolver(cfg(4, pc_type), dim=2)
+    x = np.zeros(n)
+    for step in range(8):
+        indptr, cols, vals, a = poisson_1d(n, 0.02 * step)
+        b = rng.normal(size=n)
+        exact = np.linalg.solve(a, b)
+        for solver in (fresh, kept):
+            sol, info = solver.solve(indptr, cols, vals, b, x, n)
+            np.testing.assert_allclose(sol, exact, rtol=0, atol=1e-7 * np.abs(exact).max())
+            assert info.residual < 1e-8
+        x = exact
+
+
+def test_invalidate_forces_a_fresh_preconditioner():
+    # after invalidate() (the runner calls it at a checkpoint) the next solve is bit-for-bit the solve of a
+    # new solver: what a restart from that checkpoint does
+    n = 120
+    a_solver = PressureSolver(cfg(10), dim=2)
+    b = np.linspace(-1.0, 1.0, n)
+    for step in range(3):
+        indptr, cols, vals, _ = poisson_1d(n, 0.05 * step)
+        a_solver.solve(indptr, cols, vals, b, np.zeros(n), n)
+    a_solver.invalidate()
+    indptr, cols, vals, _ = poisson_1d(n, 0.2)
+    x_kept, _ = a_solver.solve(indptr, cols, vals, b, np.zeros(n), n)
+    x_new, _ = PressureSolver(cfg(10), dim=2).solve(indptr, cols, vals, b, np.zeros(n), n)
+    np.testing.assert_array_equal(x_kept, x_new)
