@@ -134,6 +134,14 @@ def velocity_gradient(x, u, mass, rho, query, offsets, indices, h, dwfac, out):
         out[i] = g
 
 
+@njit(inline="always", cache=True)
+def _row_dot(m, i, e, v0, v1, v2):
+    """(m_i v)_e for a dim x dim matrix m_i; v2 is ignored in 2D."""
+    if m.shape[2] == 3:
+        return m[i, e, 0] * v0 + m[i, e, 1] * v1 + m[i, e, 2] * v2
+    return m[i, e, 0] * v0 + m[i, e, 1] * v1
+
+
 @njit(parallel=True, cache=True)
 def viscous_sps_accel(x, u, mass, rho, tau, query, offsets, indices, h, dwfac, nu, eta2, use_tau, out):
     """Laminar viscosity in the Morris et al. (1997) / Shao & Lo (2003) form (SPEC 4.1, replacing the
@@ -146,7 +154,8 @@ def viscous_sps_accel(x, u, mass, rho, tau, query, offsets, indices, h, dwfac, n
     r2max = 4.0 * h * h
     for a in prange(query.size):
         i = query[a]
-        acc = np.zeros(dim)
+        a0 = a1 = a2 = 0.0
+        ri2 = 1.0 / (rho[i] * rho[i])
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
             r2 = dist2(x, i, j)
@@ -155,17 +164,24 @@ def viscous_sps_accel(x, u, mass, rho, tau, query, offsets, indices, h, dwfac, n
             r = np.sqrt(r2)
             f = dwdr(r, h_inv, dwfac) / r  # grad_i W_ij = f r_ij ; r_ij.grad_i W_ij = f r2
             c = 4.0 * mass[j] * nu * f * r2 / ((rho[i] + rho[j]) * (r2 + eta2))
-            for d in range(dim):
-                acc[d] += c * (u[i, d] - u[j, d])
+            d0 = x[i, 0] - x[j, 0]
+            d1 = x[i, 1] - x[j, 1]
+            d2 = x[i, 2] - x[j, 2] if dim == 3 else 0.0
+            a0 += c * (u[i, 0] - u[j, 0])
+            a1 += c * (u[i, 1] - u[j, 1])
+            if dim == 3:
+                a2 += c * (u[i, 2] - u[j, 2])
             if use_tau:
-                ri2 = 1.0 / (rho[i] * rho[i])
                 rj2 = 1.0 / (rho[j] * rho[j])
-                for p in range(dim):
-                    s = 0.0
-                    for q in range(dim):
-                        s += (tau[j, p, q] * rj2 + tau[i, p, q] * ri2) * (x[i, q] - x[j, q])
-                    acc[p] += mass[j] * f * s
-        out[i] = acc
+                mf = mass[j] * f
+                a0 += mf * (_row_dot(tau, j, 0, d0, d1, d2) * rj2 + _row_dot(tau, i, 0, d0, d1, d2) * ri2)
+                a1 += mf * (_row_dot(tau, j, 1, d0, d1, d2) * rj2 + _row_dot(tau, i, 1, d0, d1, d2) * ri2)
+                if dim == 3:
+                    a2 += mf * (_row_dot(tau, j, 2, d0, d1, d2) * rj2 + _row_dot(tau, i, 2, d0, d1, d2) * ri2)
+        out[i, 0] = a0
+        out[i, 1] = a1
+        if dim == 3:
+            out[i, 2] = a2
 
 
 @njit(parallel=True, cache=True)
@@ -184,8 +200,12 @@ def pressure_accel(x, p, mass, rho, rho0, lcorr, is_fs, skip, query, offsets, in
     r2max = 4.0 * h * h
     for a in prange(query.size):
         i = query[a]
-        acc = np.zeros(dim)
         pi = p[i] / (rho[i] * rho[i])
+        # s_own = sum_j c_ij r_ij takes L_i after the sum; only the symmetric corrected form needs each
+        # neighbour's L_j inside it (s_nbr = sum_j c_ij L_j r_ij)
+        wj = 0.5 if (corrected and symmetric and not is_fs[i]) else 0.0
+        s0 = s1 = s2 = 0.0
+        n0 = n1 = n2 = 0.0
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
             if skip[j]:
@@ -198,18 +218,27 @@ def pressure_accel(x, p, mass, rho, rho0, lcorr, is_fs, skip, query, offsets, in
                 c = mass[j] * (pi + p[j] / (rho[j] * rho[j])) * dwdr(r, h_inv, dwfac) / r
             else:
                 c = mass[j] / (rho[j] * rho0[i]) * (p[j] - p[i]) * dwdr(r, h_inv, dwfac) / r
-            if corrected:
-                # the difference form and surface particles keep their own L_i: first-order exact
-                wj = 0.0 if (is_fs[i] or not symmetric) else 0.5
-                for e in range(dim):
-                    s = 0.0
-                    for d in range(dim):
-                        s += ((1.0 - wj) * lcorr[i, e, d] + wj * lcorr[j, e, d]) * (x[i, d] - x[j, d])
-                    acc[e] -= c * s
-            else:
-                for d in range(dim):
-                    acc[d] -= c * (x[i, d] - x[j, d])
-        out[i] = acc
+            d0 = x[i, 0] - x[j, 0]
+            d1 = x[i, 1] - x[j, 1]
+            d2 = x[i, 2] - x[j, 2] if dim == 3 else 0.0
+            s0 += c * d0
+            s1 += c * d1
+            s2 += c * d2
+            if wj != 0.0:
+                n0 += c * _row_dot(lcorr, j, 0, d0, d1, d2)
+                n1 += c * _row_dot(lcorr, j, 1, d0, d1, d2)
+                if dim == 3:
+                    n2 += c * _row_dot(lcorr, j, 2, d0, d1, d2)
+        if corrected:
+            li = 1.0 - wj
+            for e in range(dim):
+                nbr = n0 if e == 0 else (n1 if e == 1 else n2)
+                out[i, e] = -(li * _row_dot(lcorr, i, e, s0, s1, s2) + wj * nbr)
+        else:
+            out[i, 0] = -s0
+            out[i, 1] = -s1
+            if dim == 3:
+                out[i, 2] = -s2
 
 
 @njit(parallel=True, cache=True)
