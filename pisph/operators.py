@@ -50,10 +50,29 @@ def density_rate(x, u, mass, rho, rho0, kind, query, offsets, indices, h, wfac, 
         wet_out[i] = s_wet
 
 
+#: SPEC 3.2: L = I where cond(M_i) > 1e3 (a support that is nearly a line or a plane: a splash, a thin jet)
+COND_MAX = 1e3
+
+
+@njit(inline="always", cache=True)
+def _identity_if_ill_conditioned(out, i, m_frob2):
+    """||M||_F ||M^-1||_F estimates cond(M) from above (a/b + b/a for eigenvalues a, b in 2D)."""
+    dim = out.shape[1]
+    l2 = 0.0
+    for p in range(dim):
+        for q in range(dim):
+            l2 += out[i, p, q] * out[i, p, q]
+    if m_frob2 * l2 > COND_MAX * COND_MAX:
+        for p in range(dim):
+            for q in range(dim):
+                out[i, p, q] = 1.0 if p == q else 0.0
+
+
 @njit(parallel=True, cache=True)
 def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, skip, out):
     """CISPH kernel-gradient correction L_i = M_i^-1, M_i = sum_j V_j grad_i W_ij (x) (r_j - r_i)
-    (Bonet & Lok 1999; Khayyer, Gotoh & Shao 2008). L = I where M_i is near-singular (truncated support).
+    (Bonet & Lok 1999; Khayyer, Gotoh & Shao 2008). L = I where M_i is near-singular (truncated support):
+    |det M_i| < det_min or cond(M_i) > COND_MAX.
     Neighbours with ``skip[j]`` are left out. Scalar accumulators and a cofactor inverse: no allocation
     inside the particle loop.
     """
@@ -91,6 +110,7 @@ def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, 
             else:
                 out[i, 0, 0], out[i, 0, 1] = m11 / det, -m01 / det
                 out[i, 1, 0], out[i, 1, 1] = -m10 / det, m00 / det
+                _identity_if_ill_conditioned(out, i, m00 * m00 + m01 * m01 + m10 * m10 + m11 * m11)
             continue
         c00 = m11 * m22 - m12 * m21
         c01 = m12 * m20 - m10 * m22
@@ -110,6 +130,8 @@ def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, 
         out[i, 0, 2] = (m01 * m12 - m02 * m11) / det
         out[i, 1, 2] = (m02 * m10 - m00 * m12) / det
         out[i, 2, 2] = (m00 * m11 - m01 * m10) / det
+        _identity_if_ill_conditioned(out, i, m00 * m00 + m01 * m01 + m02 * m02 + m10 * m10 + m11 * m11
+                                     + m12 * m12 + m20 * m20 + m21 * m21 + m22 * m22)
 
 
 @njit(parallel=True, cache=True)

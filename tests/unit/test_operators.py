@@ -460,3 +460,27 @@ def test_rows_only_written():
     others = np.setdiff1d(np.arange(c.n), rows)
     assert np.all(out[others] == -123.0)
     np.testing.assert_allclose(out[rows], full[rows], rtol=1e-12)
+
+
+@pytest.mark.parametrize("dim", DIMS)
+def test_correction_matrix_identity_on_a_nearly_flat_support(dim):
+    # neighbours on a line, spread 1e-3 dx across it: det M (3e-6 in 2D, 2e-12 in 3D) passes a det_min
+    # of 1e-14, but cond M is ~4e5 / 1e6 and L = M^-1 would amplify any gradient across the line as much;
+    # the SPEC 3.2 fallback gives L = I there (cond > 1e3). A well-spread support keeps its L.
+    rng = np.random.default_rng(5)
+    along = np.linspace(-2.0, 2.0, 9) * DX
+    x = np.zeros((along.size, dim))
+    x[:, 0] = along
+    x[:, 1:] = rng.normal(scale=1e-3 * DX, size=(along.size, dim - 1))
+    n = x.shape[0]
+    mass, rho = np.full(n, RHO0 * DX**dim), np.full(n, RHO0)
+    rows = np.array([along.size // 2])
+    nl = neighbours.build(x, rows, np.arange(n), 2 * H)
+    out = np.zeros((n, dim, dim))
+    _, dwfac = kernel.factors(dim, H)
+    operators.correction_matrix(x, mass, rho, rows, nl.offsets, nl.indices, H, dwfac, 1e-14,
+                                np.zeros(n, np.bool_), out)
+    np.testing.assert_array_equal(out[rows[0]], np.eye(dim))
+    c = cloud(dim, 0.1)
+    lcorr = corr_matrix(c)
+    assert not np.allclose(lcorr[c.deep], np.eye(dim))
