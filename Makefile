@@ -20,8 +20,12 @@ run: setup
 lint: setup
 	$(VENV)/bin/ruff check .
 
+MPITEST := $(PY) -m pytest -q -p no:cacheprovider --color=no tests/mpi
+
 test: setup lint
 	$(PY) -m pytest -q tests
+	$(MPIRUN) 2 $(MPITEST)
+	$(MPIRUN) 3 $(MPITEST) -k "hydrostatic_2d or halo"
 
 bench: setup
 	$(PY) benchmarks/throughput.py

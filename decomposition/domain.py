@@ -38,14 +38,27 @@ class Domain:
     def exscan(self, value: int) -> int:
         return self.comm.exscan(value)
 
+    def allgather(self, value) -> list:
+        return [value]
+
+    def allreduce_array(self, a: np.ndarray, op="sum") -> np.ndarray:
+        """Elementwise reduction of a float array over the ranks."""
+        return np.asarray(a, float).copy()
+
+    def grid_origin(self, x: np.ndarray) -> np.ndarray:
+        """The lower corner of the neighbour-search grid, the same on every rank (the global minimum
+        of the positions given), so that cells and their visiting order do not depend on the ranks."""
+        return self.allreduce_array(x.min(axis=0) if x.shape[0] else np.full(x.shape[1], np.inf), "min")
+
     # -- ghosts -------------------------------------------------------------------------------
     def wrap(self, x: np.ndarray) -> None:
         L = self.hi - self.lo
         for ax in np.flatnonzero(self.periodic):
             x[:, ax] = self.lo[ax] + np.mod(x[:, ax] - self.lo[ax], L[ax])
 
-    def setup(self, state) -> None:
-        """Wrap owned particles and rebuild periodic ghosts; every field of the ghosts is filled."""
+    def setup(self, state, migrate: bool = True) -> None:
+        """Wrap owned particles and rebuild periodic ghosts; every field of the ghosts is filled.
+        (``migrate`` matters to the MPI domain only: one rank never moves particles elsewhere.)"""
         n = state.n_owned
         x = state.x[:n]
         self.wrap(x)
@@ -92,11 +105,15 @@ class Domain:
         return np.flatnonzero(bad)
 
 
-def make_domain(lo, hi, periodic, halo: float) -> Domain:
+def make_domain(lo, hi, periodic, halo: float, weight=None, rebalance_threshold: float = 1.1,
+                rebalance_every: int = 50) -> Domain:
+    """The serial domain on one rank, the MPI one (``decomposition.parallel``) under mpirun.
+    ``weight(state)`` is each owned particle's cost for the load balance."""
     from .comm import world
 
-    comm, _ = world()
-    if comm.size > 1:
-        raise DomainError("multi-rank runs need the MPI domain decomposition, which is not built yet; "
-                          "run with one rank")
-    return Domain(lo, hi, periodic, halo, comm)
+    comm, mpi = world()
+    if mpi is None:
+        return Domain(lo, hi, periodic, halo, comm)
+    from .parallel import ParallelDomain
+
+    return ParallelDomain(lo, hi, periodic, halo, mpi, weight, rebalance_threshold, rebalance_every)

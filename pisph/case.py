@@ -479,6 +479,12 @@ SCHEMA: dict[str, SectionSpec] = {
             KeySpec("petsc", "options",
                     "extra PETSc options: name (without -ppe_ and dash) = str/int/float/bool", default={}),
         )),
+        SectionSpec("decomposition", "MPI domain decomposition (weighted recursive coordinate bisection)", (
+            KeySpec("rebalance_threshold", "float", "repartition when the load imbalance, max/mean of the "
+                    "ranks' particle weights, exceeds this", default=1.1, range=Range(1.0, 10.0)),
+            KeySpec("rebalance_every", "int", "steps between imbalance checks (at a neighbour rebuild)",
+                    default=50, range=Range(1, 10**9)),
+        )),
         SectionSpec("output", "snapshots, probes and logging", (
             KeySpec("dir", "str", "output directory", default=Derived("runs/<case.name>",
                                                                       lambda c: f"runs/{c['case.name']}")),
@@ -615,6 +621,12 @@ class SolverConfig:
 
 
 @dataclass(frozen=True)
+class DecompositionConfig:
+    rebalance_threshold: float
+    rebalance_every: int
+
+
+@dataclass(frozen=True)
 class OutputConfig:
     dir: str
     every: float
@@ -639,6 +651,7 @@ class Case:
     scheme: Scheme
     time: TimeConfig
     solver: SolverConfig
+    decomposition: DecompositionConfig
     output: OutputConfig
     raw: Mapping[str, Any] = field(repr=False)
 
@@ -649,7 +662,8 @@ class Case:
 
 
 _SECTION_CLASSES = {"discretisation": Discretisation, "physics": Physics, "scheme": Scheme,
-                    "time": TimeConfig, "solver": SolverConfig, "output": OutputConfig}
+                    "time": TimeConfig, "solver": SolverConfig, "decomposition": DecompositionConfig,
+                    "output": OutputConfig}
 
 # ---------------------------------------------------------------------------------------------------------
 # Validation

@@ -15,23 +15,35 @@ def _ids(st, idx, limit=8) -> str:
     return ", ".join(str(int(v)) for v in g) + more
 
 
-def check_finite(st, rows: np.ndarray) -> None:
+def _collective(domain, message: str | None) -> None:
+    """Raise on every rank if any rank found a problem (a rank raising alone would leave the others
+    waiting in the next exchange); the message is the first rank's that has one."""
+    messages = [m for m in domain.allgather(message) if m] if domain.size > 1 else [message] * bool(message)
+    if messages:
+        raise SimulationError(messages[0])
+
+
+def check_finite(st, rows: np.ndarray, domain) -> None:
+    message = None
     for name in ("x", "u", "p"):
         a = getattr(st, name)[rows]
         bad = ~np.isfinite(a) if a.ndim == 1 else ~np.all(np.isfinite(a), axis=1)
         if np.any(bad):
             idx = rows[np.flatnonzero(bad)]
-            raise SimulationError(f"non-finite {name} at step {st.step}, t = {st.t:.6g} s, "
-                                  f"particle ids {_ids(st, idx)}")
+            message = f"non-finite {name} at step {st.step}, t = {st.t:.6g} s, particle ids {_ids(st, idx)}"
+            break
+    _collective(domain, message)
 
 
 def check_inside(st, domain, margin: float) -> None:
     idx = domain.outside(st.x[: st.n_owned], margin)
+    message = None
     if idx.size:
         x = st.x[idx[0]]
-        raise SimulationError(f"{idx.size} particle(s) left the domain at step {st.step}, t = {st.t:.6g} s: "
-                              f"ids {_ids(st, idx)}; first at x = {np.array2string(x, precision=4)}, "
-                              f"domain {domain.lo} .. {domain.hi}")
+        message = (f"{idx.size} particle(s) left the domain at step {st.step}, t = {st.t:.6g} s: "
+                   f"ids {_ids(st, idx)}; first at x = {np.array2string(x, precision=4)}, "
+                   f"domain {domain.lo} .. {domain.hi}")
+    _collective(domain, message)
 
 
 def kinetic_energy(st, rows) -> float:

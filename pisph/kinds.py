@@ -22,3 +22,17 @@ DUMMIES = (DUMMY, BED_DUMMY)  # pressure tied to a parent
 
 def mask(kind: np.ndarray, kinds) -> np.ndarray:
     return np.isin(kind, np.asarray(kinds, dtype=np.int8))
+
+
+#: relative cost of a particle in a step, for the load balance: fluid rows run every pair loop, wall rows
+#: the density and PPE ones, dummies are only neighbours, dormant bed particles are skipped entirely
+LOAD = {FLUID: 1.0, TURBID: 1.0, WALL: 0.6, DUMMY: 0.15, BED: 0.6, BED_DUMMY: 0.15, DORMANT: 0.01, INLET: 1.0,
+        OUTLET: 1.0}
+
+
+def load_weight(state) -> np.ndarray:
+    """Load-balance weight of each owned particle (``decomposition`` sees only these numbers)."""
+    table = np.zeros(max(LOAD) + 1)
+    for k, v in LOAD.items():
+        table[k] = v
+    return table[state.kind[: state.n_owned]]

@@ -28,24 +28,29 @@ class NeighbourList:
 
 
 @njit(cache=True)
-def _cell_coords(x, lo, inv_cell, ncell):
+def _cell_coords(x, origin, inv_cell):
+    """Integer cell of every particle on the grid anchored at ``origin`` (global, rank-independent)."""
     n, dim = x.shape
     c = np.zeros((n, 3), np.int64)
     for i in range(n):
         for d in range(dim):
-            k = int((x[i, d] - lo[d]) * inv_cell)
-            c[i, d] = min(max(k, 0), ncell[d] - 1)
+            c[i, d] = int(np.floor((x[i, d] - origin[d]) * inv_cell))
     return c
 
 
 @njit(cache=True)
-def _bin(cc, ncell, candidates):
+def _bin(cc, ncell, candidates, tie):
+    """Members of each cell in (cell, tie) order: with ``tie`` = global id, every rank count lists a
+    particle's neighbours in the same order, so the pair sums round alike."""
     ntot = ncell[0] * ncell[1] * ncell[2]
     key = np.empty(candidates.size, np.int64)
+    tmax = 1
+    for a in range(candidates.size):
+        tmax = max(tmax, tie[candidates[a]] + 1)
     for a in range(candidates.size):
         i = candidates[a]
         key[a] = (cc[i, 2] * ncell[1] + cc[i, 1]) * ncell[0] + cc[i, 0]
-    order = np.argsort(key, kind="mergesort")
+    order = np.argsort(key * tmax + tie[candidates], kind="mergesort")
     start = np.zeros(ntot + 1, np.int64)
     for a in range(candidates.size):
         start[key[a] + 1] += 1
@@ -89,23 +94,27 @@ def _search(x, query, cc, ncell, start, members, r2max, offsets, indices, count_
             offsets[a + 1] = cnt
 
 
-def build(x: np.ndarray, query: np.ndarray, candidates: np.ndarray, radius: float) -> NeighbourList:
-    """Neighbours within ``radius`` of each ``query`` particle among ``candidates`` (indices into x)."""
+def build(x: np.ndarray, query: np.ndarray, candidates: np.ndarray, radius: float,
+          origin: np.ndarray | None = None, tie: np.ndarray | None = None) -> NeighbourList:
+    """Neighbours within ``radius`` of each ``query`` particle among ``candidates`` (indices into x).
+    Cells of side ``radius`` on a grid anchored at ``origin`` (default: the candidates' lower corner);
+    within a cell, neighbours come in ``tie`` order (default: index). With a global origin and ``tie`` =
+    global ids the lists do not depend on how particles are split among ranks."""
     dim = x.shape[1]
     query = np.ascontiguousarray(query, np.int64)
     candidates = np.ascontiguousarray(candidates, np.int64)
-    pts = x[candidates] if candidates.size else x[:1]
-    lo = pts.min(axis=0) - 1e-9 * radius
-    hi = pts.max(axis=0)
-    ncell = np.ones(3, np.int64)
-    ncell[:dim] = np.maximum(1, np.floor((hi - lo) / radius).astype(np.int64))
-    # cells a little larger than the radius so that +-1 cell covers the support
-    cell = max(float(np.max((hi - lo) / ncell[:dim])), radius)
-    ncell[:dim] = np.maximum(1, np.floor((hi - lo) / cell).astype(np.int64) + 1)
-    lo_full = np.zeros(3)
-    lo_full[:dim] = lo
-    cc = _cell_coords(x, lo_full, 1.0 / cell, ncell)
-    start, members = _bin(cc, ncell, candidates)
+    if origin is None:
+        origin = x[candidates].min(axis=0) if candidates.size else np.zeros(dim)
+    if tie is None:
+        tie = np.arange(x.shape[0], dtype=np.int64)
+    cc = _cell_coords(x, np.ascontiguousarray(origin, np.float64), 1.0 / radius)
+    used = np.union1d(query, candidates)
+    c0 = cc[used].min(axis=0) if used.size else np.zeros(3, np.int64)
+    cc -= c0  # local cell numbers; the relative layout, hence the visiting order, is global
+    ncell = (cc[used].max(axis=0) + 1) if used.size else np.ones(3, np.int64)
+    cc = np.clip(cc, 0, ncell - 1)  # particles outside rows and candidates are never visited
+    ncell = np.ascontiguousarray(ncell, np.int64)
+    start, members = _bin(cc, ncell, candidates, np.ascontiguousarray(tie, np.int64))
     offsets = np.zeros(query.size + 1, np.int64)
     _search(x, query, cc, ncell, start, members, radius * radius, offsets, np.empty(0, np.int64), True)
     np.cumsum(offsets, out=offsets)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from decomposition import make_domain
+from decomposition import Domain, make_domain
 
 from . import kinds
 from .case import Case, dump_case_toml
@@ -46,6 +46,20 @@ def halo_width(case: Case) -> float:
     return max(2 * case.h + SKIN * d.dx, (d.wall_layers - 1) * d.dx * math.sqrt(case.dim) + 0.5 * d.dx)
 
 
+def on_root(domain, fn):
+    """``fn()`` on rank 0, its result (or its exception) on every rank."""
+    result = err = None
+    if domain.rank == 0:
+        try:
+            result = fn()
+        except Exception as e:  # noqa: BLE001 - re-raised on every rank below
+            err = e
+    result, err = domain.allgather((result, err))[0] if domain.size > 1 else (result, err)
+    if err is not None:
+        raise err
+    return result
+
+
 def _fmt_eta(s: float) -> str:
     if not math.isfinite(s):
         return "--"
@@ -56,17 +70,24 @@ def _fmt_eta(s: float) -> str:
 class Simulation:
     def __init__(self, case: Case, overwrite: bool = False, restart: str | None = None,
                  petsc_options: dict | None = None, quiet: bool = False, log_level: str = "INFO",
-                 write_output: bool = True):
+                 write_output: bool = True, parallel: bool = True):
+        """``parallel`` False keeps a run on its own rank under mpirun (the serial reference of the
+        rank-count tests)."""
         self.case = case
         out = Path(case.output.dir)
-        if restart is None:
-            self.run_dir = prepare_run_dir(out, overwrite, dump_case_toml(case))
-        else:
-            self.run_dir = out
-        setup_logging(self.run_dir, level=log_level, quiet=quiet)
         scene = build_scene(case)
         self.scene = scene
-        self.domain = make_domain(scene.lo, scene.hi, scene.periodic, halo_width(case))
+        dec = case.decomposition
+        if parallel:
+            self.domain = make_domain(scene.lo, scene.hi, scene.periodic, halo_width(case), kinds.load_weight,
+                                      dec.rebalance_threshold, dec.rebalance_every)
+        else:
+            self.domain = Domain(scene.lo, scene.hi, scene.periodic, halo_width(case))
+        if restart is None:
+            self.run_dir = on_root(self.domain, lambda: prepare_run_dir(out, overwrite, dump_case_toml(case)))
+        else:
+            self.run_dir = out
+        setup_logging(self.run_dir, level=log_level, quiet=quiet, rank=self.domain.rank)
         self.solver = PressureSolver(case.solver, self.domain, case.dim, petsc_options)
         self.stepper = ISPHStep(case, self.domain, self.solver)
         if restart is not None:

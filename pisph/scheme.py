@@ -64,19 +64,25 @@ class ISPHStep:
         # see a uniform spurious source
         self.lattice_density = lattice_sum(self.dim, d.h_factor)
         self.nl = None
+        self.unmigrated = False
         self.nu_t = None
         self.timings: dict[str, float] = {}
 
     # -- neighbour lists, ghosts and index maps -------------------------------------------------
-    def rebuild(self, st) -> None:
-        self.domain.setup(st)
+    def rebuild(self, st, migrate: bool = True) -> None:
+        """Ghosts, neighbour list and index maps. ``migrate`` False inside a step: the work arrays are
+        indexed by particle, so no particle may change rank until the step ends."""
+        self.domain.setup(st, migrate)
+        self.unmigrated = not migrate
+        self.solver.invalidate()  # the unknowns are numbered anew: the old preconditioner is permuted
         k = st.kind
         n = st.n_owned
         self.moving = np.flatnonzero(kinds.mask(k[:n], kinds.MOVING))
         self.solid = np.flatnonzero(kinds.mask(k[:n], kinds.SOLID))
         rows = np.concatenate([self.moving, self.solid])
         candidates = np.flatnonzero(k != kinds.DORMANT)
-        self.nl = neighbours.build(st.x, rows, candidates, self.radius)
+        origin = self.domain.grid_origin(st.x[candidates])
+        self.nl = neighbours.build(st.x, rows, candidates, self.radius, origin, st.gid)
         self.rows = rows
         self.n_moving = self.moving.size
         lookup = np.full(int(st.gid.max()) + 1, -1, np.int64)
@@ -116,11 +122,14 @@ class ISPHStep:
         self.rebuilds = 0
         dt = st.dt
         t0 = time.perf_counter()
-        self._maybe_rebuild(st)
+        if self.unmigrated and self.domain.size > 1:
+            self.rebuild(st)  # particles that crossed into another rank's box last step move there now
+        else:
+            self._maybe_rebuild(st)
         t0 = self._tic("neighbours", t0)
         wk = self._predict(st, dt)
         t0 = self._tic("forces", t0)
-        if self._maybe_rebuild(st):
+        if self._maybe_rebuild(st, migrate=False):
             wk.x_n += st.x[self.moving] - wk.x_star  # periodic wrapping moves r^n with r*
         t0 = self._tic("neighbours", t0)
         self._density_at_star(st, wk)
@@ -136,9 +145,10 @@ class ISPHStep:
         self._tic("correction", t0)
         return info
 
-    def _maybe_rebuild(self, st) -> bool:
-        if neighbours.max_displacement(self.nl, st.x) > 0.5 * SKIN * self.dx:
-            self.rebuild(st)
+    def _maybe_rebuild(self, st, migrate: bool = True) -> bool:
+        moved = self.domain.allreduce(neighbours.max_displacement(self.nl, st.x), "max")
+        if moved > 0.5 * SKIN * self.dx:
+            self.rebuild(st, migrate)
             return True
         return False
 
@@ -305,7 +315,7 @@ class ISPHStep:
         dom, case, mv = self.domain, self.case, self.moving
         st.t += dt
         st.step += 1
-        check_finite(st, mv)
+        check_finite(st, mv, dom)
         check_inside(st, dom, 0.5 * self.dx)
         dom.refresh(st, ("x", "u"))
         umax = dom.allreduce(float(np.sqrt(np.max(np.sum(st.u[mv] ** 2, axis=1), initial=0.0))), "max")

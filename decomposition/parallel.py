@@ -1,0 +1,319 @@
+"""The MPI domain: weighted recursive coordinate bisection, migration and ghost halos over mpi4py.
+
+Imported only when ``comm.world()`` found more than one rank. Every rank starts from the same global
+particle set (the scene or a checkpoint) and keeps its share at the first ``setup``; from then on a
+particle belongs to the rank whose RCB box holds it. A ghost is a copy of a particle of some rank
+(periodic images included, possibly of the rank's own particles) that lies within ``halo`` of this
+rank's box. All traffic is one ``Alltoallv`` of packed float64 buffers per exchange (integer fields up
+to 2^53 travel exactly).
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import time
+
+import numpy as np
+from mpi4py import MPI
+
+from .domain import Domain
+
+log = logging.getLogger("pisph")
+
+_OPS = {"sum": MPI.SUM, "min": MPI.MIN, "max": MPI.MAX}
+_BINS = 256  # histogram bins per refinement pass of a cut
+_PASSES = 3  # cut resolution: box extent / 256^3
+
+
+class ParallelDomain(Domain):
+    """``weight(state)`` gives each owned particle's cost (fluid more than dummies, dormant ~0)."""
+
+    def __init__(self, lo, hi, periodic, halo: float, comm, weight=None, rebalance_threshold: float = 1.1,
+                 rebalance_every: int = 50):
+        super().__init__(lo, hi, periodic, halo, comm)
+        self.mpi_comm = comm
+        self.weight = weight or (lambda st: np.ones(st.n_owned))
+        self.rebalance_threshold = float(rebalance_threshold)
+        self.rebalance_every = int(rebalance_every)
+        self.tree = None
+        self.timings = {"halo": 0.0, "migration": 0.0}
+        self.last_imbalance = 1.0
+        self._step_checked = 0
+        self._send_idx = np.empty(0, np.int64)
+        self._send_shift = np.empty((0, self.lo.size))
+        self._send_counts = np.zeros(self.size, np.int64)
+        self._recv_counts = np.zeros(self.size, np.int64)
+
+    # -- reductions ---------------------------------------------------------------------------------
+    def allreduce(self, value, op="sum"):
+        return self.mpi_comm.allreduce(value, _OPS[op])
+
+    def exscan(self, value: int) -> int:
+        v = self.mpi_comm.exscan(value)
+        return 0 if v is None else v  # MPI leaves rank 0's exscan undefined
+
+    def allgather(self, value) -> list:
+        return self.mpi_comm.allgather(value)
+
+    def allreduce_array(self, a: np.ndarray, op="sum") -> np.ndarray:
+        out = np.empty_like(np.asarray(a, float))
+        self.mpi_comm.Allreduce(np.ascontiguousarray(a, float), out, _OPS[op])
+        return out
+
+    # -- set-up: distribute, rebalance, migrate, halo -------------------------------------------
+    def setup(self, state, migrate: bool = True) -> None:
+        """Wrap, (re)partition when due, migrate and rebuild the ghosts. ``migrate`` False (a rebuild
+        inside a step, while per-particle work arrays are live) keeps every particle where it is; the
+        halo follows the owned particles' actual extent, so it stays complete either way."""
+        t0 = time.perf_counter()
+        if migrate:  # a wrapped particle left unmigrated would stretch this rank's extent, and halo
+            self.wrap(state.x[: state.n_owned])
+        if self.tree is None:
+            self.wrap(state.x[: state.n_owned])
+            self._take_share(state)
+            self.tree = self._bisect(state)
+            migrate = True
+        elif migrate and state.step - self._step_checked >= self.rebalance_every:
+            self._step_checked = state.step
+            self._maybe_rebalance(state)
+        if migrate:
+            self._migrate(state)
+        t1 = time.perf_counter()
+        self.timings["migration"] += t1 - t0
+        self._build_halo(state)
+        state.resize(state.n_owned + int(self._recv_counts.sum()))
+        self.refresh(state, state.arrays().keys())
+        self.timings["halo"] += time.perf_counter() - t1
+
+    def loads(self, state) -> np.ndarray:
+        return np.asarray(self.allgather(float(np.sum(self.weight(state)))))
+
+    def counts(self, state) -> np.ndarray:
+        return np.asarray(self.allgather(int(state.n_owned)))
+
+    def _take_share(self, state) -> None:
+        """Every rank holds the same global state: keep the r-th contiguous slice as a start."""
+        n = state.n_owned
+        a, b = n * self.rank // self.size, n * (self.rank + 1) // self.size
+        for name, arr in state.arrays().items():
+            setattr(state, name, arr[a:b].copy())
+        state.n_owned = b - a
+
+    def _maybe_rebalance(self, state) -> None:
+        loads = self.loads(state)
+        before = float(loads.max() / max(loads.mean(), 1e-300))
+        self.last_imbalance = before
+        if before <= self.rebalance_threshold:
+            return
+        self.tree = self._bisect(state)
+        self._migrate(state)
+        loads = self.loads(state)
+        after = float(loads.max() / max(loads.mean(), 1e-300))
+        self.last_imbalance = after
+        if self.rank == 0:
+            log.info("rebalanced at step %d: load imbalance (max/mean) %.3f -> %.3f", state.step, before,
+                     after)
+
+    def _bisect(self, state) -> dict:
+        """Weighted RCB: split the ranks of each box in two halves along the box's longest axis, at the
+        coordinate below which the left half's share of the weight lies (histogram refinement, one
+        allreduce per pass and tree level for all boxes of the level)."""
+        n, dim = state.n_owned, state.dim
+        x = state.x[:n]
+        w = np.asarray(self.weight(state), float)
+        inf = np.full(dim, np.inf)
+        nodes = [{"r0": 0, "r1": self.size, "lo": -inf, "hi": inf, "axis": -1, "cut": 0.0, "kids": (-1, -1)}]
+        assign = np.zeros(n, np.int64)
+        level = [0]
+        while level:
+            split = [k for k in level if nodes[k]["r1"] - nodes[k]["r0"] > 1]
+            if not split:
+                break
+            ext_lo = np.full((len(split), dim), np.inf)
+            ext_hi = np.full((len(split), dim), -np.inf)
+            for s, k in enumerate(split):
+                sel = x[assign == k]
+                if sel.shape[0]:
+                    ext_lo[s], ext_hi[s] = sel.min(axis=0), sel.max(axis=0)
+            ext_lo = self.allreduce_array(ext_lo, "min")
+            ext_hi = self.allreduce_array(ext_hi, "max")
+            axes = [int(np.argmax(np.where(np.isfinite(ext_hi[s] - ext_lo[s]), ext_hi[s] - ext_lo[s], -1.0)))
+                    for s in range(len(split))]
+            cuts = self._cuts(x, w, assign, split, axes, ext_lo, ext_hi, nodes)
+            nxt = []
+            for s, k in enumerate(split):
+                nd = nodes[k]
+                half = nd["r0"] + (nd["r1"] - nd["r0"]) // 2
+                ax, cut = axes[s], cuts[s]
+                lo_l, hi_l = nd["lo"].copy(), nd["hi"].copy()
+                hi_l[ax] = cut
+                lo_r, hi_r = nd["lo"].copy(), nd["hi"].copy()
+                lo_r[ax] = cut
+                left, right = len(nodes), len(nodes) + 1
+                nodes.append({"r0": nd["r0"], "r1": half, "lo": lo_l, "hi": hi_l, "axis": -1, "cut": 0.0,
+                              "kids": (-1, -1)})
+                nodes.append({"r0": half, "r1": nd["r1"], "lo": lo_r, "hi": hi_r, "axis": -1, "cut": 0.0,
+                              "kids": (-1, -1)})
+                nd.update(axis=ax, cut=cut, kids=(left, right))
+                mine = assign == k
+                assign[mine] = np.where(x[mine, ax] < cut, left, right)
+                nxt += [left, right]
+            level = nxt
+        return self._tree_arrays(nodes)
+
+    def _cuts(self, x, w, assign, split, axes, ext_lo, ext_hi, nodes) -> list[float]:
+        lo = np.array([ext_lo[s, axes[s]] for s in range(len(split))])
+        hi = np.array([ext_hi[s, axes[s]] for s in range(len(split))])
+        frac = np.array([((nodes[k]["r1"] - nodes[k]["r0"]) // 2) / (nodes[k]["r1"] - nodes[k]["r0"])
+                         for k in split])
+        below = np.zeros(len(split))  # weight of the box below the current bracket
+        total = None
+        for _ in range(_PASSES):
+            hist = np.zeros((len(split), _BINS))
+            for s, k in enumerate(split):
+                sel = assign == k
+                if hi[s] > lo[s]:
+                    hist[s] = np.histogram(x[sel, axes[s]], bins=_BINS, range=(lo[s], hi[s]),
+                                           weights=w[sel])[0]
+            hist = self.allreduce_array(hist, "sum")
+            if total is None:
+                total = hist.sum(axis=1)
+            for s in range(len(split)):
+                cum = below[s] + np.cumsum(hist[s])
+                b = int(np.searchsorted(cum, frac[s] * total[s]))
+                b = min(b, _BINS - 1)
+                width = (hi[s] - lo[s]) / _BINS
+                below[s] = cum[b] - hist[s, b]
+                lo[s], hi[s] = lo[s] + b * width, lo[s] + (b + 1) * width
+        return [float(0.5 * (lo[s] + hi[s])) for s in range(len(split))]
+
+    def _tree_arrays(self, nodes) -> dict:
+        m = len(nodes)
+        tree = {"axis": np.array([nd["axis"] for nd in nodes], np.int64),
+                "cut": np.array([nd["cut"] for nd in nodes]),
+                "left": np.array([nd["kids"][0] for nd in nodes], np.int64),
+                "right": np.array([nd["kids"][1] for nd in nodes], np.int64),
+                "rank": np.array([nd["r0"] for nd in nodes], np.int64)}
+        leaves = [k for k in range(m) if nodes[k]["kids"][0] < 0]
+        order = sorted(leaves, key=lambda k: nodes[k]["r0"])
+        tree["box_lo"] = np.array([nodes[k]["lo"] for k in order])
+        tree["box_hi"] = np.array([nodes[k]["hi"] for k in order])
+        return tree
+
+    def owner(self, x: np.ndarray) -> np.ndarray:
+        """The rank whose box holds each point."""
+        t = self.tree
+        node = np.zeros(x.shape[0], np.int64)
+        while True:
+            inner = np.flatnonzero(t["left"][node] >= 0)
+            if inner.size == 0:
+                return t["rank"][node]
+            k = node[inner]
+            right = x[inner, t["axis"][k]] >= t["cut"][k]
+            node[inner] = np.where(right, t["right"][k], t["left"][k])
+
+    # -- exchanges ------------------------------------------------------------------------------
+    def _alltoallv(self, buf: np.ndarray, send_counts: np.ndarray, recv_counts: np.ndarray) -> np.ndarray:
+        ncomp = buf.shape[1] if buf.ndim == 2 else 1
+        recv = np.empty((int(recv_counts.sum()), ncomp))
+        self.mpi_comm.Alltoallv([np.ascontiguousarray(buf, np.float64), send_counts * ncomp, MPI.DOUBLE],
+                                [recv, recv_counts * ncomp, MPI.DOUBLE])
+        return recv
+
+    def _counts_to(self, dest: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        send = np.bincount(dest, minlength=self.size).astype(np.int64)
+        recv = np.empty(self.size, np.int64)
+        self.mpi_comm.Alltoall(send, recv)
+        return send, recv
+
+    def _migrate(self, state) -> None:
+        """Owned particles outside this rank's box go to their box's rank, with every field."""
+        n = state.n_owned
+        dest = self.owner(state.x[:n])
+        leave = dest != self.rank
+        if not self.allreduce(int(np.count_nonzero(leave))):
+            return
+        go = np.flatnonzero(leave)
+        go = go[np.argsort(dest[go], kind="stable")]
+        send, recv = self._counts_to(dest[go])
+        names = list(state.arrays())
+        packed = np.hstack([_as_columns(getattr(state, nm)[go]) for nm in names])
+        got = self._alltoallv(packed, send, recv)
+        stay = np.flatnonzero(~leave)
+        col = 0
+        for nm in names:
+            a = getattr(state, nm)
+            width = _width(a)
+            incoming = got[:, col:col + width].reshape((got.shape[0],) + a.shape[1:]).astype(a.dtype)
+            setattr(state, nm, np.concatenate([a[stay], incoming]))
+            col += width
+        state.n_owned = stay.size + got.shape[0]
+
+    def _build_halo(self, state) -> None:
+        n, dim = state.n_owned, state.dim
+        x = state.x[:n]
+        ext = np.full((self.size, 2, dim), np.nan)
+        if n:
+            ext[self.rank] = x.min(axis=0), x.max(axis=0)
+        ext = self.allreduce_array(np.nan_to_num(ext, nan=0.0), "sum")  # one rank fills each slot
+        empty = np.asarray(self.allgather(n == 0))
+        box_lo = ext[:, 0] - self.halo
+        box_hi = ext[:, 1] + self.halo
+        box_lo[empty], box_hi[empty] = np.inf, -np.inf
+        L = self.hi - self.lo
+        per_axis = [(0.0, -1.0, 1.0) if self.periodic[ax] else (0.0,) for ax in range(dim)]
+        dests, idx, shifts = [], [], []
+        for combo in itertools.product(*per_axis):
+            s = np.asarray(combo) * L
+            y = x + s
+            for r in range(self.size):
+                if r == self.rank and not np.any(s != 0):
+                    continue
+                hit = np.flatnonzero(np.all((y > box_lo[r]) & (y < box_hi[r]), axis=1))
+                dests.append(np.full(hit.size, r, np.int64))
+                idx.append(hit)
+                shifts.append(np.broadcast_to(s, (hit.size, dim)))
+        dest = np.concatenate(dests) if dests else np.empty(0, np.int64)
+        order = np.argsort(dest, kind="stable")
+        self._send_idx = np.concatenate(idx)[order] if idx else np.empty(0, np.int64)
+        self._send_shift = np.concatenate(shifts)[order] if shifts else np.empty((0, dim))
+        self._send_counts, self._recv_counts = self._counts_to(dest[order])
+
+    def refresh(self, state, names) -> None:
+        t0 = time.perf_counter()
+        n = state.n_owned
+        names = list(names)
+        arrays = [getattr(state, nm) for nm in names]
+        cols = []
+        for nm, a in zip(names, arrays, strict=True):
+            c = _as_columns(a[self._send_idx])
+            if nm == "x":
+                c = c + self._send_shift
+            cols.append(c)
+        got = self._alltoallv(np.hstack(cols) if cols else np.empty((0, 0)), self._send_counts,
+                              self._recv_counts)
+        col = 0
+        for a in arrays:
+            width = _width(a)
+            a[n:] = got[:, col:col + width].reshape((got.shape[0],) + a.shape[1:])
+            col += width
+        self.timings["halo"] += time.perf_counter() - t0
+
+    def refresh_array(self, a: np.ndarray, n_owned: int) -> None:
+        t0 = time.perf_counter()
+        got = self._alltoallv(_as_columns(a[self._send_idx]), self._send_counts, self._recv_counts)
+        a[n_owned:] = got.reshape((got.shape[0],) + a.shape[1:])
+        self.timings["halo"] += time.perf_counter() - t0
+
+    @property
+    def n_ghost(self) -> int:
+        return int(self._recv_counts.sum())
+
+
+def _width(a: np.ndarray) -> int:
+    return int(np.prod(a.shape[1:], dtype=np.int64)) if a.ndim > 1 else 1
+
+
+def _as_columns(a: np.ndarray) -> np.ndarray:
+    return np.asarray(a, np.float64).reshape(a.shape[0], _width(a))

@@ -1,0 +1,80 @@
+"""Halo and migration of decomposition.parallel on a random cloud, against the serial domain."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from decomposition.domain import Domain
+from decomposition.parallel import ParallelDomain
+from pisph import kinds
+from pisph.neighbours import build
+from pisph.state import new_state
+
+from .conftest import MPI_COMM
+
+LO, HI = np.zeros(3), np.array([1.0, 0.8, 0.6])
+PERIODIC = np.array([True, False, True])
+HALO = 0.13
+
+
+def cloud(seed=3, n=3000):
+    """The same random cloud on every rank, clustered so that the bisection has work to do."""
+    rng = np.random.default_rng(seed)
+    x = LO + (HI - LO) * rng.random((n, 3)) ** np.array([1.0, 2.0, 1.0])
+    st = new_state(3, x, np.full(n, kinds.FLUID, np.int8), np.ones(n), np.full(n, 1000.0))
+    st.u[:] = rng.normal(size=(n, 3))
+    return st
+
+
+def neighbour_sets(st, radius):
+    """For each owned particle (by gid): the sorted (gid, rounded position) of its neighbours."""
+    nl = build(st.x, np.arange(st.n_owned), np.arange(st.n), radius)
+    out = {}
+    for a in range(st.n_owned):
+        js = nl.indices[nl.offsets[a]:nl.offsets[a + 1]]
+        out[int(st.gid[a])] = sorted((int(st.gid[j]), *np.round(st.x[j], 9)) for j in js)
+    return out
+
+
+def test_halo_gives_every_particle_its_serial_neighbours():
+    radius = HALO
+    serial = cloud()
+    Domain(LO, HI, PERIODIC, HALO).setup(serial)
+    want = neighbour_sets(serial, radius)
+    par = cloud()
+    dom = ParallelDomain(LO, HI, PERIODIC, HALO, MPI_COMM)
+    dom.setup(par)
+    got = neighbour_sets(par, radius)
+    for g, nbrs in got.items():
+        assert nbrs == want[g], f"rank {MPI_COMM.rank}: particle {g} has {len(nbrs)} neighbours, " \
+                                f"serially {len(want[g])}"
+    # the ghosts carry every field: velocities equal the owners'
+    n = serial.n_owned
+    owner_u = {int(g): u for g, u in zip(serial.gid[:n], serial.u[:n], strict=True)}
+    for g, u in zip(par.gid[par.n_owned:], par.u[par.n_owned:], strict=True):
+        np.testing.assert_array_equal(u, owner_u[int(g)])
+
+
+def test_migration_keeps_every_particle_once():
+    st = cloud(seed=4)
+    n_global = st.n_owned
+    dom = ParallelDomain(LO, HI, PERIODIC, HALO, MPI_COMM)
+    dom.setup(st)
+    rng = np.random.default_rng(10 + MPI_COMM.rank)
+    for _ in range(3):  # large moves: many particles change rank at each set-up
+        st.x[: st.n_owned] += rng.normal(scale=0.15, size=(st.n_owned, 3))
+        st.x[: st.n_owned, 1] = np.clip(st.x[: st.n_owned, 1], LO[1], HI[1])
+        dom.setup(st)
+        gids = np.concatenate(MPI_COMM.allgather(st.gid[: st.n_owned]))
+        assert gids.size == n_global and np.unique(gids).size == n_global
+        # each particle is owned where the bisection puts it
+        np.testing.assert_array_equal(dom.owner(st.x[: st.n_owned]), MPI_COMM.rank)
+
+
+def test_bisection_balances_the_weights():
+    st = cloud(seed=5, n=6000)
+    dom = ParallelDomain(LO, HI, PERIODIC, HALO, MPI_COMM)
+    dom.setup(st)
+    loads = dom.loads(st)
+    # weighted median by histogram refinement to extent / 256^3: the split is exact to a few particles
+    assert loads.max() / loads.mean() < 1.01, loads

@@ -1,0 +1,78 @@
+"""Rank-count independence (issue "MPI domain decomposition"): a run on N ranks gives the particle
+positions and pressures of the serial run of the same case after 50 steps, within a relative 1e-6.
+
+Each rank runs the serial reference itself (``Simulation(parallel=False)``, the serial domain on
+PETSc's COMM_SELF) next to the distributed run, and the distributed state is gathered by global id.
+The neighbour lists are rank-independent (a global cell grid, neighbours in global-id order), so the
+pair sums agree to round-off; what remains is the linear solver, run here at rtol 1e-12 so that its
+stopping point does not dominate. Measured: 1e-13 (hydrostatic, dam break), 1e-11 (3D periodic).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pisph.case import load_case
+from pisph.runner import Simulation
+
+from .conftest import MPI_COMM
+
+CASES = {
+    "hydrostatic_2d": ("hydrostatic_2d", []),
+    "dam_break_2d": ("dam_break_2d", []),
+    # a 3D vortex, periodic on all three axes; no shifting: with shifting the Taylor-Green lattice is
+    # chaotic (a 1e-14 change grows to 1e-3 in 15 steps in serial too), which no rank split can match
+    "periodic_3d": ("taylor_green_2d", ["case.dim=3", "physics.gravity=[0.0, 0.0, 0.0]",
+                                        "discretisation.dx=0.0625", 'scheme.shifting="none"']),
+}
+STEPS = 50
+FIELDS = ("x", "u", "p", "rho")
+
+
+def run(name, extra, tmp, parallel):
+    tag = "par" if parallel else f"ser{MPI_COMM.rank}"
+    case = load_case(f"cases/{CASES[name][0]}.toml", quick=True,
+                     overrides=[f"output.dir={tmp + '/' + tag!r}", "solver.rtol=1e-12", "solver.atol=1e-14",
+                                *extra])
+    sim = Simulation(case, overwrite=True, quiet=True, write_output=False, parallel=parallel)
+    for _ in range(STEPS):
+        sim.stepper.step(sim.state)
+    return sim
+
+
+def owned(sim) -> dict:
+    st = sim.state
+    return {k: getattr(st, k)[: st.n_owned].copy() for k in ("gid", *FIELDS)}
+
+
+def by_gid(parts: list[dict]) -> dict:
+    out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    order = np.argsort(out["gid"], kind="stable")
+    return {k: v[order] for k, v in out.items()}
+
+
+@pytest.fixture
+def shared_tmp(tmp_path):
+    return MPI_COMM.bcast(str(tmp_path), root=0)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_same_result_on_any_rank_count(name, shared_tmp):
+    _, extra = CASES[name]
+    serial = by_gid([owned(run(name, extra, shared_tmp, parallel=False))])
+    par = run(name, extra, shared_tmp, parallel=True)
+    counts = MPI_COMM.allgather(par.state.n_owned)
+    assert min(counts) > 0, f"a rank owns no particle: {counts}"
+    dist = by_gid(MPI_COMM.allgather(owned(par)))
+    np.testing.assert_array_equal(dist["gid"], serial["gid"])  # every particle once, none lost
+    lengths = par.domain.hi - par.domain.lo
+    for k in FIELDS:
+        diff = dist[k] - serial[k]
+        if k == "x":  # a periodic wrap may fall on either side of a step
+            per = par.domain.periodic
+            diff[:, per] -= np.round(diff[:, per] / lengths[per]) * lengths[per]
+        scale = np.abs(serial[k]).max()
+        if k == "p":  # a pure-Neumann flow's pressure level is the pin's: compare with its range
+            scale = max(scale, np.ptp(serial[k]))
+        assert np.abs(diff).max() <= 1e-6 * scale, f"{k}: {np.abs(diff).max():.3e} of {scale:.3e}"
