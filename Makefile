@@ -15,7 +15,7 @@ setup:
 	@tools/setup.sh
 
 run: setup
-	$(PY) -m pisph.cli run cases/dam_break_2d.toml --overwrite
+	$(MPIRUN) $(NP) $(PY) -m pisph.cli run cases/dam_break_2d.toml --overwrite
 
 lint: setup
 	$(VENV)/bin/ruff check .
@@ -25,7 +25,7 @@ MPITEST := $(PY) -m pytest -q -p no:cacheprovider --color=no tests/mpi
 test: setup lint
 	$(PY) -m pytest -q tests
 	$(MPIRUN) 2 $(MPITEST)
-	$(MPIRUN) 3 $(MPITEST) -k "hydrostatic_2d or halo"
+	$(MPIRUN) 3 $(MPITEST) -k "hydrostatic_2d or halo or restart"
 
 bench: setup
 	$(PY) benchmarks/throughput.py

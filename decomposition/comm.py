@@ -22,6 +22,15 @@ class SerialComm:
         return value
 
 
+def process_rank() -> int:
+    """This process's rank from the launcher's environment (no MPI initialisation needed): 0 when not
+    under mpirun. For messages that only rank 0 should print."""
+    for k in ("OMPI_COMM_WORLD_RANK", "PMI_RANK", "PMIX_RANK"):
+        if k in os.environ:
+            return int(os.environ[k])
+    return 0
+
+
 def world():
     """COMM_WORLD when launched by mpirun with more than one rank, else a SerialComm."""
     launched = any(k in os.environ for k in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_RANK"))

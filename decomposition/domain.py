@@ -106,12 +106,15 @@ class Domain:
 
 
 def make_domain(lo, hi, periodic, halo: float, weight=None, rebalance_threshold: float = 1.1,
-                rebalance_every: int = 50) -> Domain:
+                rebalance_every: int = 50, mpi_comm=None) -> Domain:
     """The serial domain on one rank, the MPI one (``decomposition.parallel``) under mpirun.
-    ``weight(state)`` is each owned particle's cost for the load balance."""
+    ``weight(state)`` is each owned particle's cost for the load balance; ``mpi_comm`` replaces
+    COMM_WORLD (a sub-communicator)."""
     from .comm import world
 
     comm, mpi = world()
+    if mpi_comm is not None:
+        mpi = mpi_comm if mpi_comm.size > 1 else None
     if mpi is None:
         return Domain(lo, hi, periodic, halo, comm)
     from .parallel import ParallelDomain

@@ -61,6 +61,14 @@ def summary(case) -> str:
     return "\n".join(lines)
 
 
+def _say(*args, **kw) -> None:
+    """Print on rank 0 only: under mpirun every rank runs this same code."""
+    from decomposition.comm import process_rank
+
+    if process_rank() == 0:
+        print(*args, **kw)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     from .linalg import split_petsc_args
@@ -70,10 +78,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         case = load_case(args.case, quick=args.quick, overrides=args.set)
     except CaseError as e:
-        print(f"pisph: error: {e}", file=sys.stderr)
+        _say(f"pisph: error: {e}", file=sys.stderr)
         return 2
     if args.command == "check":
-        print(summary(case))
+        _say(summary(case))
         return 0
     from .io.checkpoint import CheckpointError
     from .io.rundir import RunDirError
@@ -83,15 +91,15 @@ def main(argv: list[str] | None = None) -> int:
         sim = Simulation(case, overwrite=args.overwrite, restart=args.restart, petsc_options=petsc_opts,
                          quiet=args.quiet, log_level=args.log_level)
     except (RunDirError, CheckpointError) as e:
-        print(f"pisph: error: {e}", file=sys.stderr)
+        _say(f"pisph: error: {e}", file=sys.stderr)
         return 2
     try:
         res = sim.run(max_steps=args.max_steps)
     except RunFailed as e:
-        print(f"pisph: run failed: {e}", file=sys.stderr)
+        _say(f"pisph: run failed: {e}", file=sys.stderr)
         return 3
     if not args.quiet:
-        print(f"\npisph: done, {res.steps} steps in {res.wall_s:.1f} s. Output in {res.run_dir}/:\n"
+        _say(f"\npisph: done, {res.steps} steps in {res.wall_s:.1f} s. Output in {res.run_dir}/:\n"
               f"  particles.xdmf   open in ParaView (File > Open, choose 'Xdmf3ReaderS'), then Apply\n"
               f"  snapshots/*.h5   one HDF5 file per output time (h5py, h5dump)\n"
               f"  run.log          the run log; case.toml the resolved case; checkpoints/ for --restart")

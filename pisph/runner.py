@@ -60,6 +60,19 @@ def on_root(domain, fn):
     return result
 
 
+def combine_probes(domain, u, p, wsum):
+    """Each rank's Shepard-normalised partial values back to sums, reduced, and renormalised."""
+    if domain.size == 1:
+        return u, p
+    w = np.where(wsum > 0, wsum, 0.0)
+    packed = np.column_stack([np.nan_to_num(u) * w[:, None], np.nan_to_num(p) * w, w])
+    tot = domain.allreduce_array(packed, "sum")
+    s = tot[:, -1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (np.where(s[:, None] > 0, tot[:, :-2] / s[:, None], np.nan),
+                np.where(s > 0, tot[:, -2] / s, np.nan))
+
+
 def _fmt_eta(s: float) -> str:
     if not math.isfinite(s):
         return "--"
@@ -70,9 +83,9 @@ def _fmt_eta(s: float) -> str:
 class Simulation:
     def __init__(self, case: Case, overwrite: bool = False, restart: str | None = None,
                  petsc_options: dict | None = None, quiet: bool = False, log_level: str = "INFO",
-                 write_output: bool = True, parallel: bool = True):
+                 write_output: bool = True, parallel: bool = True, mpi_comm=None):
         """``parallel`` False keeps a run on its own rank under mpirun (the serial reference of the
-        rank-count tests)."""
+        rank-count tests); ``mpi_comm`` runs it on a sub-communicator instead of COMM_WORLD."""
         self.case = case
         out = Path(case.output.dir)
         scene = build_scene(case)
@@ -80,7 +93,7 @@ class Simulation:
         dec = case.decomposition
         if parallel:
             self.domain = make_domain(scene.lo, scene.hi, scene.periodic, halo_width(case), kinds.load_weight,
-                                      dec.rebalance_threshold, dec.rebalance_every)
+                                      dec.rebalance_threshold, dec.rebalance_every, mpi_comm)
         else:
             self.domain = Domain(scene.lo, scene.hi, scene.periodic, halo_width(case))
         if restart is None:
@@ -100,9 +113,10 @@ class Simulation:
         self.stepper.initialise(st)
         self.write_output = write_output
         snap_index = int(st.extra.get("snap_index", 0))
-        self.snapshots = SnapshotWriter(self.run_dir, case.dim, case.output.fields, start_index=snap_index)
+        self.snapshots = SnapshotWriter(self.run_dir, case.dim, case.output.fields, domain=self.domain,
+                                        start_index=snap_index)
         self.probes = None
-        if case.output.probes:
+        if case.output.probes and self.domain.rank == 0:
             self.probes = ProbeWriter(self.run_dir, np.asarray(case.output.probes, float), case.dim,
                                       resume_step=st.step if restart is not None else None)
         self.next_output = float(st.extra.get("next_output", 0.0))
@@ -113,11 +127,13 @@ class Simulation:
         st = self.state
         if self.write_output:
             self.snapshots.write(st)
-        if self.probes is not None:
+        if self.case.output.probes:  # every rank interpolates its part; rank 0 writes
             pts = np.asarray(self.case.output.probes, float)
-            up, pp, _ = interpolate_probes(st.x, st.u, st.p, st.mass, st.rho, st.kind, st.n_owned, pts,
-                                           self.case.h, self.case.dim)
-            self.probes.write(st.t, st.step, up, pp)
+            up, pp, ws = interpolate_probes(st.x, st.u, st.p, st.mass, st.rho, st.kind, st.n_owned, pts,
+                                            self.case.h, self.case.dim)
+            up, pp = combine_probes(self.domain, up, pp, ws)
+            if self.probes is not None:
+                self.probes.write(st.t, st.step, up, pp)
         self.next_output += self.case.output.every
 
     def checkpoint(self, st=None) -> Path:
@@ -130,7 +146,7 @@ class Simulation:
         st.extra["snap_index"] = self.snapshots.index
         st.extra["next_output"] = self.next_output
         st.extra["next_checkpoint"] = self.next_checkpoint
-        return write_checkpoint(self.run_dir, st, {"case": self.case.name})
+        return write_checkpoint(self.run_dir, st, {"case": self.case.name}, domain=self.domain)
 
     def _progress(self, info, t_wall0, t0_sim, ps_total) -> None:
         st = self.state
@@ -142,12 +158,31 @@ class Simulation:
                  "ETA %s", st.step, st.t, st.dt, info.iterations, info.residual, info.umax, rate / 1e6,
                  _fmt_eta(eta))
 
+    def _log_ranks(self) -> None:
+        """Per-rank particles, load imbalance and where the time went, so a user sees whether a run is
+        bound by communication (halo) or by the solver (PETSc)."""
+        dom = self.domain
+        if dom.size == 1:
+            return
+        t = self.stepper.timings
+        mine = (self.state.n_owned, dom.n_ghost, dom.timings["halo"] + dom.timings["migration"],
+                t.get("petsc_setup", 0.0) + t.get("petsc_solve", 0.0), sum(t.values()))
+        rows = dom.allgather(mine)
+        loads = dom.loads(self.state)
+        if dom.rank == 0:
+            imb = loads.max() / max(loads.mean(), 1e-300)
+            col = lambda k: [round(r[k], 2) for r in rows]  # noqa: E731
+            log.info("ranks: owned %s, ghosts %s; load imbalance %.3f", col(0), col(1), imb)
+            log.info("time per rank: halo+migration %s s, PETSc %s s, step %s s", col(2), col(3), col(4))
+
     # -- the loop -----------------------------------------------------------------------------------
     def run(self, max_steps: int | None = None) -> RunResult:
-        case, st = self.case, self.state
-        n_work = int(np.count_nonzero(kinds.mask(st.kind[: st.n_owned], kinds.MOVING + kinds.SOLID)))
+        case, st, dom = self.case, self.state, self.domain
+        work = kinds.mask(st.kind[: st.n_owned], kinds.MOVING + kinds.SOLID)
+        n_work, n_all = dom.allreduce(int(np.count_nonzero(work))), dom.allreduce(st.n_owned)
         log.info("case %s: %d particles (%d fluid/solid unknowns), dx = %g m, h = %g m, t_end = %g s",
-                 case.name, st.n_owned, n_work, case.discretisation.dx, case.h, case.time.t_end)
+                 case.name, n_all, n_work, case.discretisation.dx, case.h, case.time.t_end)
+        self._log_ranks()
         log.info("PETSc options: %s", " ".join(f"-{k} {v}" for k, v in sorted(self.solver.options().items())))
         if st.step == 0 and self.next_output <= st.t + 1e-12:
             self._output()
@@ -164,9 +199,10 @@ class Simulation:
                 log.error("run stopped: %s; last good state written to %s", msg, path)
                 raise RunFailed(f"{msg}; last good state: {path}") from e
             steps += 1
-            ps_total += st.n_owned
+            ps_total += dom.allreduce(st.n_owned)
             if steps % case.output.log_every == 0:
                 self._progress(info, t_wall0, t0_sim, ps_total)
+                self._log_ranks()
             if st.t >= self.next_output - 1e-12:
                 self._output()
             if st.t >= self.next_checkpoint - 1e-12:

@@ -10,7 +10,7 @@ import h5py
 import numpy as np
 
 from ..state import FIELDS, ParticleState
-from .atomic import atomic_path, atomic_write_text
+from .atomic import atomic_path, atomic_write_text, commit, temp_name
 
 FORMAT = "pisph-checkpoint"
 VERSION = 1
@@ -34,20 +34,37 @@ def check_scalars(what: str, d: dict) -> None:
             raise TypeError(f"checkpoint {what}[{k!r}] = {v!r}: only str keys and scalar values are stored")
 
 
-def write_checkpoint(run_dir, state: ParticleState, meta: dict, keep: int = 2) -> Path:
-    """Write ``checkpoints/ckpt_{step:08d}.h5``, point ``checkpoints/latest`` at it, prune to ``keep``."""
+def write_checkpoint(run_dir, state: ParticleState, meta: dict, keep: int = 2, domain=None) -> Path:
+    """Write ``checkpoints/ckpt_{step:08d}.h5``, point ``checkpoints/latest`` at it, prune to ``keep``.
+    Under MPI (``domain`` of several ranks) every rank writes its owned particles into the one file,
+    collectively, at its exscan offset; each rank's slice carries its own checksum, so the file reads
+    back on any number of ranks."""
     if keep < 1:
         raise ValueError("keep must be at least 1")
     check_scalars("extra", state.extra)
     check_scalars("meta", meta)
     ckdir = Path(run_dir) / CKPT_DIR
-    ckdir.mkdir(parents=True, exist_ok=True)
     path = ckdir / f"ckpt_{state.step:08d}.h5"
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
-        fill(f, state, meta)
-    atomic_write_text(ckdir / LATEST, path.name + "\n")
-    prune(ckdir, state.step, keep)
+    parallel = domain is not None and domain.size > 1
+    root = not parallel or domain.rank == 0
+    if root:
+        ckdir.mkdir(parents=True, exist_ok=True)
+    if parallel:
+        write_parallel_checkpoint(path, state, meta, domain)
+    else:
+        with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+            fill(f, state, meta)
+    if root:
+        atomic_write_text(ckdir / LATEST, path.name + "\n")
+        prune(ckdir, state.step, keep)
+    if parallel:
+        domain.allreduce(0)  # nobody reads "latest" before it names the new file
     return path
+
+
+def header_attrs(state: ParticleState, n_total: int) -> dict:
+    return dict(format=FORMAT, version=VERSION, checksum="crc32", dim=state.dim, n=n_total, t=float(state.t),
+                step=int(state.step), dt=float(state.dt))
 
 
 def fill(f: h5py.File, state: ParticleState, meta: dict) -> None:
@@ -55,11 +72,39 @@ def fill(f: h5py.File, state: ParticleState, meta: dict) -> None:
         # contiguous, uncompressed: the bytes on disk are the array's bytes
         d = f.create_dataset(name, data=np.ascontiguousarray(a))
         d.attrs["crc32"] = crc32(a)
-    f.attrs.update(format=FORMAT, version=VERSION, checksum="crc32", dim=state.dim,
-                   n=state.n_owned, t=float(state.t), step=int(state.step), dt=float(state.dt))
+    f.attrs.update(header_attrs(state, state.n_owned))
     # separate groups keep user keys from colliding with the header attributes
     f.create_group("extra").attrs.update(state.extra)
     f.create_group("meta").attrs.update(meta)
+
+
+def write_parallel_checkpoint(path: Path, state: ParticleState, meta: dict, domain) -> None:
+    from .snapshots import write_slab
+
+    comm = domain.mpi_comm
+    n = state.n_owned
+    offset, total = domain.exscan(n), domain.allreduce(n)
+    sizes = np.asarray(domain.allgather(n), np.int64)
+    tmp = comm.bcast(temp_name(path) if domain.rank == 0 else None, root=0)
+    try:
+        with h5py.File(tmp, "w", driver="mpio", comm=comm) as f:
+            for name, a in state.owned().items():
+                crcs = np.asarray(domain.allgather(crc32(a)), np.int64)
+                d = f.create_dataset(name, shape=(total,) + a.shape[1:], dtype=a.dtype)
+                write_slab(d, np.ascontiguousarray(a), offset)
+                d.attrs["crc32_parts"] = crcs  # attribute writes are collective: the same values everywhere
+                d.attrs["part_sizes"] = sizes
+            f.attrs.update(header_attrs(state, total))
+            f.create_group("extra").attrs.update(state.extra)
+            f.create_group("meta").attrs.update(meta)
+        comm.Barrier()
+        if domain.rank == 0:
+            commit(tmp, path)
+    except BaseException:
+        if domain.rank == 0:
+            tmp.unlink(missing_ok=True)
+        raise
+    comm.Barrier()
 
 
 def prune(ckdir: Path, step: int, keep: int) -> None:
@@ -144,7 +189,13 @@ def load_field(f: h5py.File, path: Path, name: str, n: int, dim: int) -> np.ndar
         raise CheckpointError(f"checkpoint {path}: field {name!r} is {d.shape} {d.dtype}, "
                               f"expected {want} {np.dtype(dtype)}")
     a = d[()]
-    if "crc32" not in d.attrs or crc32(a) != int(d.attrs["crc32"]):
+    if "crc32_parts" in d.attrs:  # written by several ranks: one checksum per rank's slice
+        bounds = np.concatenate([[0], np.cumsum(d.attrs["part_sizes"])])
+        ok = bounds[-1] == n and all(crc32(a[b0:b1]) == int(c) for b0, b1, c in
+                                     zip(bounds[:-1], bounds[1:], d.attrs["crc32_parts"], strict=True))
+    else:
+        ok = "crc32" in d.attrs and crc32(a) == int(d.attrs["crc32"])
+    if not ok:
         raise CheckpointError(f"checkpoint {path}: checksum mismatch in field {name!r} (corrupt file)")
     return a
 

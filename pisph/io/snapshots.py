@@ -117,13 +117,13 @@ def write_serial(path: Path, arrays: dict[str, np.ndarray], attrs: dict) -> int:
 
 
 def write_parallel(path: Path, arrays: dict[str, np.ndarray], attrs: dict, domain, root: bool) -> int:
-    """Collective write: each rank puts its owned particles at offset exscan(n_owned). Untested here."""
+    """Collective write: each rank puts its owned particles at offset exscan(n_owned)."""
     if not h5py.get_config().mpi:
         raise SnapshotError("parallel snapshots need h5py built with MPI (driver 'mpio')")
     comm = domain.mpi_comm
     n_local = arrays["x"].shape[0]
-    offset = int(domain.exscan(n_local) or 0)  # MPI leaves rank 0's exscan undefined
-    total = int(domain.allreduce_sum(n_local))
+    offset = int(domain.exscan(n_local))
+    total = int(domain.allreduce(n_local))
     tmp = comm.bcast(temp_name(path) if root else None, root=0)  # one shared file: one name
     try:
         with h5py.File(tmp, "w", driver="mpio", comm=comm) as f:
