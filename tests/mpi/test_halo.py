@@ -78,3 +78,22 @@ def test_bisection_balances_the_weights():
     loads = dom.loads(st)
     # weighted median by histogram refinement to extent / 256^3: the split is exact to a few particles
     assert loads.max() / loads.mean() < 1.01, loads
+
+
+def test_rebalances_when_the_load_drifts(caplog):
+    st = cloud(seed=6, n=4000)
+    dom = ParallelDomain(LO, HI, PERIODIC, HALO, MPI_COMM, rebalance_threshold=1.1, rebalance_every=10)
+    dom.setup(st)
+    # the flow piles everything into the lower third along x: the first rank's box gets it all
+    st.x[: st.n_owned, 0] *= 0.3
+    st.step = 5
+    dom.setup(st)  # not yet due: ownership follows the old cuts
+    before = dom.loads(st)
+    assert before.max() / before.mean() > 1.5
+    st.step = 10
+    with caplog.at_level("INFO", logger="pisph"):
+        dom.setup(st)
+    after = dom.loads(st)
+    assert after.max() / after.mean() < 1.01, after
+    if MPI_COMM.rank == 0:
+        assert any("rebalanced at step 10" in r.message for r in caplog.records)
