@@ -26,7 +26,7 @@ def mask(kind: np.ndarray, kinds) -> np.ndarray:
 
 #: relative cost of a particle in a step, for the load balance: fluid rows run every pair loop, wall rows
 #: the density and PPE ones, dummies are only neighbours, dormant bed particles are skipped entirely
-LOAD = {FLUID: 1.0, TURBID: 1.0, WALL: 0.6, DUMMY: 0.15, BED: 0.6, BED_DUMMY: 0.15, DORMANT: 0.01, INLET: 1.0,
+LOAD = {FLUID: 1.0, TURBID: 1.0, WALL: 0.5, DUMMY: 0.05, BED: 0.5, BED_DUMMY: 0.05, DORMANT: 0.01, INLET: 1.0,
         OUTLET: 1.0}
 
 
