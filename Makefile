@@ -21,11 +21,13 @@ lint: setup
 	$(VENV)/bin/ruff check .
 
 MPITEST := $(PY) -m pytest -q -p no:cacheprovider --color=no tests/mpi
+# a rank that leaves a collective call alone hangs the others: stop a stuck MPI suite instead of CI
+HANG    := timeout --kill-after=10 900
 
 test: setup lint
 	$(PY) -m pytest -q tests
-	$(MPIRUN) 2 $(MPITEST)
-	$(MPIRUN) 3 $(MPITEST) -k "hydrostatic_2d or halo or restart"
+	$(HANG) $(MPIRUN) 2 $(MPITEST)
+	$(HANG) $(MPIRUN) 3 $(MPITEST) -k "hydrostatic_2d or halo or restart"
 
 bench: setup
 	$(PY) benchmarks/throughput.py

@@ -83,6 +83,9 @@ class PressureSolver:
         self._age = 0  # solves since the preconditioner was built
         self._its_built = 0  # iterations of the first solve with it
         self._its_last = 0
+        # ranks must agree on every collective PETSc call: a local size change is everybody's
+        serial = domain is None or domain.size == 1
+        self._any = (lambda v: v) if serial else (lambda v: domain.allreduce(v, "max"))
 
     def _choose_pc(self, n_global: int) -> None:
         pc = self.ksp.getPC()
@@ -127,7 +130,7 @@ class PressureSolver:
         xv = A.createVecRight()
         bv.setArray(b)
         xv.setArray(x0)
-        rebuild = self._n != (n, n_global)
+        rebuild = bool(self._any(int(self._n != (n, n_global))))
         if rebuild:  # PETSc cannot resize a KSP's operators in place
             self.ksp.reset()
             self._n = (n, n_global)
