@@ -98,6 +98,10 @@ def main(argv: list[str] | None = None) -> int:
     except RunFailed as e:
         _say(f"pisph: run failed: {e}", file=sys.stderr)
         return 3
+    if res.stopped_by:
+        _say(f"pisph: stopped by signal {res.stopped_by} after {res.steps} steps, t = {res.state.t:.6g} s; "
+             f"continue with: pisph run {args.case} --restart latest", file=sys.stderr)
+        return 0
     if not args.quiet:
         _say(f"\npisph: done, {res.steps} steps in {res.wall_s:.1f} s. Output in {res.run_dir}/:\n"
               f"  particles.xdmf   open in ParaView (File > Open, choose 'Xdmf3ReaderS'), then Apply\n"

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import logging
 import math
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +40,33 @@ class RunResult:
     wall_s: float
     timings: dict = field(default_factory=dict)
     particle_steps: int = 0
+    stopped_by: int = 0  # the signal that ended the run early (its state is in the last checkpoint)
+
+
+#: SLURM sends SIGTERM at the time limit (then SIGKILL after KillWait) and, with --signal, SIGUSR1 ahead
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGUSR1)
+
+
+class StopRequest:
+    """Records a stop signal instead of dying on it: the loop ends the step on every rank, checkpoints
+    collectively and returns. Installed only in the main thread (signals cannot be caught elsewhere)."""
+
+    def __init__(self):
+        self.signum = 0
+        self._old = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in STOP_SIGNALS:
+                self._old[sig] = signal.signal(sig, self._catch)
+        return self
+
+    def _catch(self, signum, frame):
+        self.signum = int(signum)
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
 
 
 def halo_width(case: Case) -> float:
@@ -177,6 +206,10 @@ class Simulation:
 
     # -- the loop -----------------------------------------------------------------------------------
     def run(self, max_steps: int | None = None) -> RunResult:
+        with StopRequest() as stop:
+            return self._run(max_steps, stop)
+
+    def _run(self, max_steps, stop: StopRequest) -> RunResult:
         case, st, dom = self.case, self.state, self.domain
         work = kinds.mask(st.kind[: st.n_owned], kinds.MOVING + kinds.SOLID)
         n_work, n_all = dom.allreduce(int(np.count_nonzero(work))), dom.allreduce(st.n_owned)
@@ -187,7 +220,7 @@ class Simulation:
         if st.step == 0 and self.next_output <= st.t + 1e-12:
             self._output()
         t_wall0 = time.perf_counter()
-        t0_sim, steps, ps_total = st.t, 0, 0
+        t0_sim, steps, ps_total, stopped_by = st.t, 0, 0, 0
         while st.t < case.time.t_end * (1 - 1e-12) and (max_steps is None or steps < max_steps):
             st.dt = min(st.dt, case.time.t_end - st.t) if case.time.t_end - st.t > 0.01 * st.dt else st.dt
             good = st.copy()
@@ -208,9 +241,15 @@ class Simulation:
             if st.t >= self.next_checkpoint - 1e-12:
                 self.next_checkpoint += case.output.checkpoint_every
                 self.checkpoint()
+            stopped_by = dom.allreduce(stop.signum, "max")  # a signal to any rank stops them all
+            if stopped_by:
+                path = self.checkpoint()
+                log.warning("stopped by signal %d at step %d, t = %.6g s; state in %s: continue with "
+                            "--restart latest", stopped_by, st.step, st.t, path)
+                break
         wall = time.perf_counter() - t_wall0
-        if self.write_output:
+        if self.write_output and not stopped_by:
             self.checkpoint()
         log.info("finished: %d steps in %.2f s (%.3g Mparticle-steps/s)", steps, wall,
                  ps_total / max(wall, 1e-300) / 1e6)
-        return RunResult(self.run_dir, st, steps, wall, dict(self.stepper.timings), ps_total)
+        return RunResult(self.run_dir, st, steps, wall, dict(self.stepper.timings), ps_total, stopped_by)
