@@ -8,6 +8,11 @@ from .kernel import dist2, dwdr, w
 
 TENSILE_R, TENSILE_N = 0.2, 4  # Lind et al. 2012 (Manchester ISPH defaults)
 MAX_SHIFT = 0.1  # cap per step, in units of dx
+#: the largest diffusion coefficient, in h^2: Lind et al.'s own A h^2 with A = 0.5. Above it the shift, an
+#: explicit diffusion step of the particle concentration, amplifies a particle's offset instead of damping
+#: it (A = 8 in the Taylor-Green case gave D = 2 h^2: a 1e-14 perturbation grew to 1e-3 in 15 steps; with
+#: the cap to 6e-6 in 30 steps, and the vortex decays 2.1 % off exp(-2 nu k^2 t) instead of 2.4 %)
+MAX_DIFFUSION = 0.5
 
 
 @njit(parallel=True, cache=True)
@@ -35,7 +40,7 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
         umag = 0.0
         for d in range(dim):
             umag += u[i, d] * u[i, d]
-        dr = -coeff * h * np.sqrt(umag) * dt * gc
+        dr = -min(coeff * h * np.sqrt(umag) * dt, MAX_DIFFUSION * h * h) * gc
         if is_fs[i]:  # keep only the tangential part at the surface, whose normal is -grad C
             nn = np.sqrt(np.sum(gc * gc))
             if nn > 0:
