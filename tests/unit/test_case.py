@@ -560,3 +560,14 @@ def test_fuzz_text_corruption(tmp_path, pos, junk, cut):
         load_case(p)
     except CaseError as e:
         assert str(e).startswith(f"{p}: ")
+
+
+def test_docs_case_reference_is_current():
+    """docs/case-reference.md is generated from the schema; regenerate it when a key changes:
+    .venv/bin/python -m pisph.case > docs/case-reference.md"""
+    from pathlib import Path
+
+    from pisph.case import REFERENCE_HEADER
+
+    doc = Path(__file__).resolve().parents[2] / "docs" / "case-reference.md"
+    assert doc.read_text() == REFERENCE_HEADER + schema_markdown()
