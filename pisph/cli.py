@@ -30,6 +30,9 @@ def _parser() -> argparse.ArgumentParser:
             s.add_argument("--max-steps", type=int, default=None)
             s.add_argument("--quiet", action="store_true")
             s.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+            s.add_argument("--log-all-ranks", action="store_true", help="one log file per MPI rank")
+    info = sub.add_parser("info", help="what a run directory holds: case, snapshots, checkpoints, progress")
+    info.add_argument("run_dir")
     return p
 
 
@@ -75,6 +78,15 @@ def main(argv: list[str] | None = None) -> int:
 
     argv, petsc_opts = split_petsc_args(argv)
     args = _parser().parse_args(argv)
+    if args.command == "info":
+        from .io.info import run_info
+
+        try:
+            _say(run_info(args.run_dir))
+        except FileNotFoundError as e:
+            _say(f"pisph: error: {e}", file=sys.stderr)
+            return 2
+        return 0
     try:
         case = load_case(args.case, quick=args.quick, overrides=args.set)
     except CaseError as e:
@@ -89,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         sim = Simulation(case, overwrite=args.overwrite, restart=args.restart, petsc_options=petsc_opts,
-                         quiet=args.quiet, log_level=args.log_level)
+                         quiet=args.quiet, log_level=args.log_level, log_all_ranks=args.log_all_ranks)
     except (RunDirError, CheckpointError) as e:
         _say(f"pisph: error: {e}", file=sys.stderr)
         return 2

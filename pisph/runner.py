@@ -112,7 +112,8 @@ def _fmt_eta(s: float) -> str:
 class Simulation:
     def __init__(self, case: Case, overwrite: bool = False, restart: str | None = None,
                  petsc_options: dict | None = None, quiet: bool = False, log_level: str = "INFO",
-                 write_output: bool = True, parallel: bool = True, mpi_comm=None):
+                 write_output: bool = True, parallel: bool = True, mpi_comm=None,
+                 log_all_ranks: bool = False):
         """``parallel`` False keeps a run on its own rank under mpirun (the serial reference of the
         rank-count tests); ``mpi_comm`` runs it on a sub-communicator instead of COMM_WORLD."""
         self.case = case
@@ -129,7 +130,8 @@ class Simulation:
             self.run_dir = on_root(self.domain, lambda: prepare_run_dir(out, overwrite, dump_case_toml(case)))
         else:
             self.run_dir = out
-        setup_logging(self.run_dir, level=log_level, quiet=quiet, rank=self.domain.rank)
+        setup_logging(self.run_dir, level=log_level, quiet=quiet, rank=self.domain.rank,
+                      all_ranks=log_all_ranks and self.domain.size > 1)
         self.solver = PressureSolver(case.solver, self.domain, case.dim, petsc_options)
         self.stepper = ISPHStep(case, self.domain, self.solver)
         if restart is not None:

@@ -75,3 +75,20 @@ def test_check_prints_summary(tmp_path):
     r = cli("check", str(CASES / "dam_break_2d.toml"), "--quick", cwd=tmp_path)
     assert r.returncode == 0
     assert "fluid" in r.stdout and "dummy" in r.stdout and "estimated dt" in r.stdout
+
+
+def test_info_describes_a_run_directory(tmp_path):
+    sim = sim_for(tmp_path)
+    sim.run(max_steps=6)
+    out = cli("info", str(tmp_path / "run"), cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    text = out.stdout
+    assert "case dam_break_2d" in text and "snapshots: 1" in text
+    assert "ckpt_00000006.h5 (latest): step 6" in text and "checksums ok" in text
+    # a damaged checkpoint is reported as unusable, not silently listed
+    import h5py
+
+    with h5py.File(tmp_path / "run" / "checkpoints" / "ckpt_00000006.h5", "r+") as f:
+        f["x"][0, 0] += 1.0  # the data changes, its checksum does not
+    assert "UNUSABLE: checkpoint" in cli("info", str(tmp_path / "run"), cwd=tmp_path).stdout
+    assert cli("info", str(tmp_path / "nothing"), cwd=tmp_path).returncode == 2
