@@ -164,7 +164,7 @@ class PressureSolver:
             names = {v: k for k, v in vars(PETSc.KSP.ConvergedReason).items() if isinstance(v, int)}
             raise SolverError(f"PPE solve diverged: reason {names.get(reason, reason)} ({reason}) after "
                               f"{its} iterations, residual {res:.3e}, {n_global} unknowns")
-        if not np.all(np.isfinite(x)):
+        if self._any(int(not np.all(np.isfinite(x)))):  # every rank raises, or none
             raise SolverError(f"PPE solve returned non-finite pressures ({n_global} unknowns)")
         return x, info
 

@@ -85,17 +85,24 @@ class ISPHStep:
         self.nl = neighbours.build(st.x, rows, candidates, self.radius, origin, st.gid)
         self.rows = rows
         self.n_moving = self.moving.size
-        lookup = np.full(int(st.gid.max()) + 1, -1, np.int64)
-        lookup[st.gid[n:][::-1]] = np.arange(st.n - 1, n - 1, -1)
-        lookup[st.gid[:n]] = np.arange(n)
-        self.dummies = np.flatnonzero(kinds.mask(k, kinds.DUMMIES))
+        # only owned dummies need their parent (an owned one or a ghost: the halo reaches as far as a
+        # corner dummy's parent); a ghost dummy's pressure and flags come with the refreshes
+        self.dummies = np.flatnonzero(kinds.mask(k[:n], kinds.DUMMIES))
         self.parent = np.full(st.n, -1, np.int64)
         pg = st.parent_gid[self.dummies]
-        if np.any(pg < 0):
-            raise ValueError("dummy particle without a parent wall particle")
-        self.parent[self.dummies] = lookup[pg]
-        if np.any(self.parent[self.dummies] < 0):
-            raise ValueError("a dummy's parent wall particle is not on this rank or in its halo")
+        lookup = np.full(int(max(st.gid.max(initial=0), pg.max(initial=0))) + 1, -1, np.int64)
+        lookup[st.gid[n:][::-1]] = np.arange(st.n - 1, n - 1, -1)
+        lookup[st.gid[:n]] = np.arange(n)
+        self.parent[self.dummies] = np.where(pg >= 0, lookup[np.maximum(pg, 0)], -1)
+        bad = self.dummies[self.parent[self.dummies] < 0]
+        message = None
+        if bad.size:
+            message = (f"{bad.size} dummy particle(s) without their parent wall particle on rank "
+                       f"{self.domain.rank} or in its halo, e.g. gid {int(st.gid[bad[0]])} "
+                       f"(parent gid {int(st.parent_gid[bad[0]])})")
+        messages = [m for m in self.domain.allgather(message) if m]
+        if messages:  # on every rank, or the others would wait in the next exchange
+            raise ValueError(messages[0])
         self.lcorr = np.broadcast_to(np.eye(self.dim), (st.n, self.dim, self.dim)).copy()
         self.tau = np.zeros((st.n, self.dim, self.dim))
         self.rebuilds += 1
@@ -211,6 +218,7 @@ class ISPHStep:
         self.skip = np.zeros(st.n, np.bool_)
         if not self.symmetric:
             self.skip[self.solid] = fs[self.solid]
+            dom.refresh_array(self.skip, n)  # a dummy's parent may be a ghost
             self.skip[self.dummies] = self.skip[self.parent[self.dummies]]
             dom.refresh_array(self.skip, n)
         if self.correct or self.consistent:
@@ -283,14 +291,19 @@ class ISPHStep:
         sol, sinfo = self.solver.solve(indptr, cols, vals, b, st.p[u], n_glob)
         self.timings["petsc_setup"] = self.timings.get("petsc_setup", 0.0) + sinfo.setup_s
         self.timings["petsc_solve"] = self.timings.get("petsc_solve", 0.0) + sinfo.solve_s
-        known = col[:n] < 0
+        # the unknowns and Dirichlet particles first; a dummy's column is its parent's, which may be
+        # another rank's row, so dummies take their pressure from the refreshed parent
         p_own = fix[:n].copy()
-        p_own[~known] = sol[col[:n][~known] - row_start] + off[:n][~known]
+        mine = col[:n] >= 0
+        mine[self.dummies] = False
+        p_own[mine] = sol[col[:n][mine] - row_start] + off[:n][mine]
         st.p[:n] = p_own
+        dom.refresh(st, ("p",))
+        dd, w = self.dummies, self.parent[self.dummies]
         if case.scheme.dummy_pressure == "corrector_hydrostatic":
-            dd = self.dummies[self.dummies < n]
-            w = self.parent[dd]
             st.p[dd] = st.p[w] + st.rho0[dd] * ((st.x[dd] - st.x[w]) @ self.g)
+        else:
+            st.p[dd] = np.where(col[dd] < 0, fix[dd], st.p[w] + off[dd])
         dom.refresh(st, ("p",))
         return sinfo, n_glob
 

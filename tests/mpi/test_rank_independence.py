@@ -76,3 +76,24 @@ def test_same_result_on_any_rank_count(name, shared_tmp):
         if k == "p":  # a pure-Neumann flow's pressure level is the pin's: compare with its range
             scale = max(scale, np.ptp(serial[k]))
         assert np.abs(diff).max() <= 1e-6 * scale, f"{k}: {np.abs(diff).max():.3e} of {scale:.3e}"
+
+
+def test_dummies_whose_parent_is_on_another_rank(shared_tmp, monkeypatch):
+    """A cut through the wall layers leaves some dummies on one rank and their parent wall particle on
+    the next (corner dummies have diagonal parents): they must still take that parent's pressure. The
+    load weight is bent so that the bisection cuts right beside the left wall."""
+    import pisph.runner
+
+    def near_left_wall(st):
+        return np.exp(-st.x[: st.n_owned, 0] / 0.02)
+
+    monkeypatch.setattr(pisph.runner.kinds, "load_weight", near_left_wall)
+    serial = by_gid([owned(run("hydrostatic_2d", [], shared_tmp, parallel=False))])
+    par = run("hydrostatic_2d", [], shared_tmp, parallel=True)
+    step = par.stepper
+    split = np.count_nonzero(step.parent[step.dummies] >= par.state.n_owned)
+    assert MPI_COMM.allreduce(split) > 0, "no dummy has its parent on another rank: the test tests nothing"
+    dist = by_gid(MPI_COMM.allgather(owned(par)))
+    for k in FIELDS:
+        scale = np.abs(serial[k]).max()
+        assert np.abs(dist[k] - serial[k]).max() <= 1e-6 * scale, k
