@@ -15,7 +15,7 @@ setup:
 	@tools/setup.sh
 
 run: setup
-	$(MPIRUN) $(NP) $(PY) -m pisph.cli run cases/dam_break_2d.toml --overwrite
+	$(MPIRUN) $(NP) $(VENV)/bin/pisph run cases/dam_break_2d.toml --overwrite
 
 lint: setup
 	$(VENV)/bin/ruff check .

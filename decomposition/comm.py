@@ -42,3 +42,11 @@ def world():
     if comm.size == 1:
         return SerialComm(), None
     return comm, comm
+
+
+def abort(code: int = 1) -> None:
+    """End every rank of the job: an exception on one rank would otherwise leave the others waiting in
+    their next collective call until the job's time limit."""
+    _, mpi = world()
+    if mpi is not None:
+        mpi.Abort(code)

@@ -122,5 +122,21 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def entry() -> int:
+    """The console script: ``main`` with an MPI-wide stop on an unexpected error (a traceback, then
+    every rank ends, instead of the others hanging in their next exchange)."""
+    try:
+        return main()
+    except Exception:
+        import traceback
+
+        from decomposition.comm import abort
+
+        traceback.print_exc()
+        sys.stderr.flush()
+        abort(1)
+        raise
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())
