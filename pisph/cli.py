@@ -6,6 +6,7 @@ Exit codes: 0 success, 2 bad input (case file, run directory), 3 the run stopped
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from . import kinds
@@ -93,7 +94,11 @@ def main(argv: list[str] | None = None) -> int:
         _say(f"pisph: error: {e}", file=sys.stderr)
         return 2
     if args.command == "check":
-        _say(summary(case))
+        try:
+            _say(summary(case))
+        except CaseError as e:
+            _say(f"pisph: error: {e}", file=sys.stderr)
+            return 2
         return 0
     from .io.checkpoint import CheckpointError
     from .io.rundir import RunDirError
@@ -102,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sim = Simulation(case, overwrite=args.overwrite, restart=args.restart, petsc_options=petsc_opts,
                          quiet=args.quiet, log_level=args.log_level, log_all_ranks=args.log_all_ranks)
-    except (RunDirError, CheckpointError) as e:
+    except (RunDirError, CheckpointError, CaseError) as e:
         _say(f"pisph: error: {e}", file=sys.stderr)
         return 2
     try:
@@ -127,6 +132,9 @@ def entry() -> int:
     every rank ends, instead of the others hanging in their next exchange)."""
     try:
         return main()
+    except BrokenPipeError:  # `pisph check CASE | head`: the reader left, nothing is wrong
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except Exception:
         import traceback
 

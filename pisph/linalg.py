@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import petsc4py
 
-petsc4py.init(["pisph"])
+petsc4py.init(["pisph", "-no_signal_handler"])  # signals are the runner's (stop requests), not PETSc's
 from petsc4py import PETSc  # noqa: E402
 
 PREFIX = "ppe_"

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .. import kinds
+from ..case import CaseError
 from ..state import ParticleState, new_state
 from .lattice import CLOSED, OPEN_HI, PERIODIC, box_walls, grid
 
@@ -125,5 +127,52 @@ def periodic_box(case) -> Scene:
 BUILDERS = {"tank": tank, "dam_break": dam_break, "channel": channel, "periodic_box": periodic_box}
 
 
+#: bytes per particle of a running case (fields, CSR neighbours, PPE rows), an upper order of magnitude
+BYTES_PER_PARTICLE = {2: 700, 3: 1600}
+
+
+def extent(case) -> list[float]:
+    """The box the scene's particles fill, walls and dummies included, m."""
+    gp, dim, d = case.geometry.params, case.dim, case.discretisation
+    t = case.geometry.type
+    if t == "tank":
+        top = gp.get("height") or 1.2 * gp["water_depth"]
+        box = [gp["length"]] + ([gp["width"]] if dim == 3 else []) + [top]
+    elif t == "dam_break":
+        box = [gp["tank_length"]] + ([gp["tank_width"]] if dim == 3 else []) + [gp["tank_height"]]
+    elif t == "channel":
+        box = [gp["length"]] + ([gp["width"]] if dim == 3 else []) + [gp["height"]]
+    else:
+        box = [gp["length"]] * dim
+    return [b + 2 * d.wall_layers * d.dx for b in box]
+
+
+def estimate_particles(case) -> int:
+    dx = case.discretisation.dx
+    return int(math.prod(math.ceil(e / dx) for e in extent(case)))
+
+
+def machine_memory() -> int:
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return 0
+
+
+def check_size(case) -> None:
+    """Refuse, before any allocation, a case whose particles cannot fit this machine's memory (every
+    rank builds the scene before keeping its share)."""
+    n = estimate_particles(case)
+    need = n * BYTES_PER_PARTICLE[case.dim]
+    have = machine_memory()
+    if have and need > 0.8 * have:
+        dx = case.discretisation.dx
+        dx_min = dx * (need / (0.8 * have)) ** (1.0 / case.dim)
+        raise CaseError(f"{case.path}: discretisation.dx = {dx:g} m gives about {n:.3g} particles "
+                        f"(~{need / 2**30:.1f} GiB), more than 80 % of this machine's "
+                        f"{have / 2**30:.1f} GiB; allowed here: dx >= {dx_min:.3g} m (or a smaller domain)")
+
+
 def build_scene(case) -> Scene:
+    check_size(case)
     return BUILDERS[case.geometry.type](case)

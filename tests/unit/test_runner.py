@@ -92,3 +92,12 @@ def test_info_describes_a_run_directory(tmp_path):
         f["x"][0, 0] += 1.0  # the data changes, its checksum does not
     assert "UNUSABLE: checkpoint" in cli("info", str(tmp_path / "run"), cwd=tmp_path).stdout
     assert cli("info", str(tmp_path / "nothing"), cwd=tmp_path).returncode == 2
+
+
+def test_too_fine_a_case_is_refused_before_allocating(tmp_path):
+    # dx = 0.2 mm in a 3D tank: ~4e9 particles; refused from the geometry's extent alone (build_scene
+    # checks before it allocates), with the file, the key and the smallest dx this machine can take
+    out = cli("check", str(CASES / "hydrostatic_3d.toml"), "--set", "discretisation.dx=0.0002", cwd=tmp_path)
+    assert out.returncode == 2
+    assert "hydrostatic_3d.toml: discretisation.dx = 0.0002 m gives about" in out.stderr
+    assert "allowed here: dx >=" in out.stderr
