@@ -12,8 +12,6 @@ import sys
 from . import kinds
 from .case import CaseError, load_case
 
-BYTES_PER_PARTICLE = {2: 700, 3: 1600}  # fields + CSR neighbours + PPE rows, measured order of magnitude
-
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="pisph", description="Incompressible SPH with sediment erosion. "
@@ -39,6 +37,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def summary(case) -> str:
     from .geometry import build_scene
+    from .geometry.scenes import BYTES_PER_PARTICLE
     from .timestep import next_dt
 
     scene = build_scene(case)
