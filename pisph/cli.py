@@ -32,6 +32,10 @@ def _parser() -> argparse.ArgumentParser:
             s.add_argument("--log-all-ranks", action="store_true", help="one log file per MPI rank")
     info = sub.add_parser("info", help="what a run directory holds: case, snapshots, checkpoints, progress")
     info.add_argument("run_dir")
+    exp = sub.add_parser("export", help="convert a run's snapshots (VTU point clouds with a .pvd index)")
+    exp.add_argument("run_dir")
+    exp.add_argument("--vtu", action="store_true", required=True, help="VTU via meshio, into RUN/vtu/")
+    exp.add_argument("--overwrite", action="store_true", help="replace an earlier export")
     return p
 
 
@@ -78,6 +82,16 @@ def main(argv: list[str] | None = None) -> int:
 
     argv, petsc_opts = split_petsc_args(argv)
     args = _parser().parse_args(argv)
+    if args.command == "export":
+        from .io.export import export_vtu
+
+        try:
+            files = export_vtu(args.run_dir, overwrite=args.overwrite)
+        except (FileNotFoundError, FileExistsError) as e:
+            _say(f"pisph: error: {e}", file=sys.stderr)
+            return 2
+        _say(f"pisph: {len(files)} VTU files in {files[0].parent}/ (open particles.pvd for the time series)")
+        return 0
     if args.command == "info":
         from .io.info import run_info
 

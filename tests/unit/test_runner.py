@@ -101,3 +101,26 @@ def test_too_fine_a_case_is_refused_before_allocating(tmp_path):
     assert out.returncode == 2
     assert "hydrostatic_3d.toml: discretisation.dx = 0.0002 m gives about" in out.stderr
     assert "allowed here: dx >=" in out.stderr
+
+
+def test_export_vtu_round_trips_the_snapshots(tmp_path):
+    import meshio
+
+    from pisph.io.snapshots import read_snapshot
+
+    sim = sim_for(tmp_path, "output.every=0.005")
+    sim.run(max_steps=6)
+    run = tmp_path / "run"
+    out = cli("export", str(run), "--vtu", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    snaps = sorted((run / "snapshots").glob("snap_*.h5"))
+    assert len(snaps) >= 2
+    for p in snaps:
+        snap = read_snapshot(p)
+        mesh = meshio.read(run / "vtu" / (p.stem + ".vtu"))
+        np.testing.assert_array_equal(mesh.points[:, :2], snap["x"])
+        np.testing.assert_array_equal(mesh.point_data["p"], snap["p"])
+        np.testing.assert_array_equal(mesh.point_data["gid"], snap["gid"])
+    assert (run / "vtu" / "particles.pvd").read_text().count("<DataSet") == len(snaps)
+    assert cli("export", str(run), "--vtu", cwd=tmp_path).returncode == 2  # never silently replaced
+    assert cli("export", str(run), "--vtu", "--overwrite", cwd=tmp_path).returncode == 0
