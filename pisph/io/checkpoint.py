@@ -10,7 +10,7 @@ import h5py
 import numpy as np
 
 from ..state import FIELDS, ParticleState
-from .atomic import atomic_path, atomic_write_text, commit, temp_name
+from .atomic import atomic_path, atomic_write_text, temp_name
 
 FORMAT = "pisph-checkpoint"
 VERSION = 1
@@ -79,7 +79,7 @@ def fill(f: h5py.File, state: ParticleState, meta: dict) -> None:
 
 
 def write_parallel_checkpoint(path: Path, state: ParticleState, meta: dict, domain) -> None:
-    from .snapshots import write_slab
+    from .snapshots import commit_on_root, write_slab
 
     comm = domain.mpi_comm
     n = state.n_owned
@@ -97,14 +97,11 @@ def write_parallel_checkpoint(path: Path, state: ParticleState, meta: dict, doma
             f.attrs.update(header_attrs(state, total))
             f.create_group("extra").attrs.update(state.extra)
             f.create_group("meta").attrs.update(meta)
-        comm.Barrier()
-        if domain.rank == 0:
-            commit(tmp, path)
+        commit_on_root(comm, tmp, path)
     except BaseException:
         if domain.rank == 0:
             tmp.unlink(missing_ok=True)
         raise
-    comm.Barrier()
 
 
 def prune(ckdir: Path, step: int, keep: int) -> None:

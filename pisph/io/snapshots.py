@@ -133,15 +133,27 @@ def write_parallel(path: Path, arrays: dict[str, np.ndarray], attrs: dict, domai
             # attribute writes are collective: every rank sets the same values
             f.attrs.update(attrs)
             f.attrs["n"] = total
-        comm.Barrier()
-        if root:
-            commit(tmp, path)
+        commit_on_root(comm, tmp, path)
     except BaseException:
         if root:
             tmp.unlink(missing_ok=True)
         raise
-    comm.Barrier()
     return total
+
+
+def commit_on_root(comm, tmp: Path, path: Path) -> None:
+    """Rank 0 renames the shared file once every rank has closed it; a failure there is every rank's,
+    so none is left waiting at the next collective call."""
+    comm.Barrier()
+    err = None
+    if comm.Get_rank() == 0:
+        try:
+            commit(tmp, path)
+        except OSError as e:
+            err = f"{path}: {e}"
+    err = comm.bcast(err, root=0)
+    if err:
+        raise OSError(err)
 
 
 def write_slab(dset, a: np.ndarray, offset: int) -> None:
