@@ -333,7 +333,7 @@ def _fields_check(c: Mapping[str, Any]) -> str | None:
 
 
 OUTPUT_FIELDS = ("x", "u", "p", "rho", "mass", "rho0", "normal", "kind", "gid", "parent_gid")
-GEOMETRY_TYPE_NAMES = ("tank", "dam_break", "channel", "periodic_box")
+GEOMETRY_TYPE_NAMES = ("tank", "dam_break", "channel", "open_channel", "periodic_box")
 _NAME_RE = r"[A-Za-z0-9_.-]+"
 _PETSC_TYPE_RE = r"[A-Za-z0-9_]+"
 
@@ -372,6 +372,17 @@ GEOMETRY_TYPES: dict[str, SectionSpec] = {
             _len("length", "periodic length (x)"),
             _len("height", "distance between the walls"),
             _len("width", "periodic width (y), 3D only", dims=(3,)),
+        ),
+    ),
+    "open_channel": SectionSpec(
+        "open_channel", "water over a bed, free surface on top, periodic along x (3D: side walls at y = 0 "
+        "and width, or periodic); driven by physics.body_force (the periodic-channel precursor)",
+        (
+            _len("length", "periodic length (x)"),
+            _len("water_depth", "water depth over the bed"),
+            _len("width", "width (y), 3D only", dims=(3,)),
+            KeySpec("side_walls", "bool", "3D: walls at y = 0 and y = width (else periodic in y)",
+                    default=True),
         ),
     ),
     "periodic_box": SectionSpec(

@@ -103,6 +103,37 @@ def channel(case) -> Scene:
     return Scene(st, lo, hi, (True,) * (dim - 1) + (False,), {"height": height})
 
 
+def open_channel(case) -> Scene:
+    """Water of depth H over a bed (wall + dummy layers at z <= 0), free surface on top, periodic along x
+    and, without side walls, along y; at rest, hydrostatic, until physics.body_force drives it."""
+    dim, dx, g = case.dim, case.discretisation.dx, case.physics.gravity[-1]
+    gp = case.geometry.params
+    side = dim == 3 and gp["side_walls"]
+    lengths = [dx * max(1, round(gp["length"] / dx))]
+    if dim == 3:
+        lengths.append(dx * max(1, round(gp["width"] / dx)))
+    nz = int(round(gp["water_depth"] / dx))
+    top = nz * dx
+    modes = [PERIODIC] + ([CLOSED if side else PERIODIC] if dim == 3 else []) + [OPEN_HI]
+    height = dx * math.ceil(1.2 * top / dx)  # side walls reach this high; particles may not go higher
+    walls = box_walls(lengths + [height], dx, case.discretisation.wall_layers, modes)
+    counts = [int(round(lengths[0] / dx))]
+    origin = [0.5 * dx]
+    if dim == 3:
+        counts.append(int(round(lengths[1] / dx)) - (1 if side else 0))
+        origin.append(dx if side else 0.5 * dx)
+    fx = grid(counts + [nz], dx, origin + [dx])
+    rho0 = case.physics.rho0
+    st = _assemble(dim, dx, rho0, fx, walls, fluid_p=_hydrostatic(fx[:, -1], top, rho0, g))
+    lo, hi = walls.x.min(axis=0), walls.x.max(axis=0)
+    lo[0], hi[0] = 0.0, lengths[0]
+    hi[-1] = max(hi[-1], height)
+    periodic = [True] + ([not side] if dim == 3 else []) + [False]
+    if dim == 3 and not side:
+        lo[1], hi[1] = 0.0, lengths[1]
+    return Scene(st, lo, hi, tuple(periodic), {"water_depth": top, "free_surface_z": top})
+
+
 def periodic_box(case) -> Scene:
     """Fully periodic square/cube [0, L)^d; Taylor-Green initial velocity
     u = U (-cos kx sin ky, sin kx cos ky) with its pressure p = -rho U^2/4 (cos 2kx + cos 2ky),
@@ -124,7 +155,8 @@ def periodic_box(case) -> Scene:
     return Scene(st, np.zeros(dim), np.full(dim, n * dx), (True,) * dim, {"length": n * dx})
 
 
-BUILDERS = {"tank": tank, "dam_break": dam_break, "channel": channel, "periodic_box": periodic_box}
+BUILDERS = {"tank": tank, "dam_break": dam_break, "channel": channel, "open_channel": open_channel,
+            "periodic_box": periodic_box}
 
 
 #: bytes per particle of a running case (fields, CSR neighbours, PPE rows), an upper order of magnitude
@@ -142,6 +174,8 @@ def extent(case) -> list[float]:
         box = [gp["tank_length"]] + ([gp["tank_width"]] if dim == 3 else []) + [gp["tank_height"]]
     elif t == "channel":
         box = [gp["length"]] + ([gp["width"]] if dim == 3 else []) + [gp["height"]]
+    elif t == "open_channel":
+        box = [gp["length"]] + ([gp["width"]] if dim == 3 else []) + [1.2 * gp["water_depth"]]
     else:
         box = [gp["length"]] * dim
     return [b + 2 * d.wall_layers * d.dx for b in box]

@@ -145,3 +145,24 @@ def test_taylor_green(tmp_path):
         amp = np.sum(u[:, 0] * ex + u[:, 1] * ey) / np.sum(ex * ex + ey * ey)
         worst = max(worst, abs(amp / np.exp(-2 * case.physics.nu * k * k * st.t) - 1))
     assert worst < 0.05, worst
+
+
+def test_open_channel_start_up(tmp_path):
+    """Laminar open-channel flow (bed, free surface, periodic in x, body force): half of a plane
+    Poiseuille flow of height 2H, so the Morris et al. series with 2H gives u(z, t). Within 5 % (relative
+    L2) at every step for t > 0.1 s up to t = 8 s; measured 2.2 % at most. The lattice must not turn
+    over: |w| below 10 % of the steady surface velocity F H^2 / (2 nu) (without shifting it reaches 70 %
+    of u after 4 s)."""
+    sim = simulation("open_channel_2d", tmp_path)
+    st, case = sim.state, sim.case
+    fl = fluid(st)
+    H, F, nu = sim.scene.info["water_depth"], case.physics.body_force[0], case.physics.nu
+    worst, w_max = 0.0, 0.0
+    while st.t < case.time.t_end - 1e-12:
+        sim.stepper.step(st)
+        ue = poiseuille_series(st.x[fl, 1], st.t, 2 * H, F, nu)
+        if st.t > 0.1:
+            worst = max(worst, float(np.sqrt(np.mean((st.u[fl, 0] - ue) ** 2) / np.mean(ue**2))))
+            w_max = max(w_max, float(np.abs(st.u[fl, 1]).max()) / (F * H * H / (2 * nu)))
+    assert worst < 0.05, worst
+    assert w_max < 0.1, w_max
