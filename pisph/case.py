@@ -473,6 +473,10 @@ SCHEMA: dict[str, SectionSpec] = {
                     default=0.125, range=Range(0.0, 0.5, lo_strict=True)),
             KeySpec("force_number", "float", "force limit dt <= force_number * sqrt(h / |a|)",
                     default=0.25, range=Range(0.0, 1.0, lo_strict=True)),
+            KeySpec("gravity_number", "float", "body-force limit dt <= gravity_number * sqrt(h / |g + f|), "
+                    "which holds where the pressure balances g (a resting tank is still at 0.0625, "
+                    "g dt^2 / h = 0.004, and blows up at twice that)", default=0.0625,
+                    range=Range(0.0, 1.0, lo_strict=True)),
             KeySpec("velocity_scale", "float", "velocity the CFL limit assumes at least, m/s", default=0.0,
                     range=_GE0),
         ), (_cmp("time", "dt_max", ">", "dt_min"),)),
@@ -615,6 +619,7 @@ class TimeConfig:
     dt_min: float
     viscous_number: float
     force_number: float
+    gravity_number: float
     velocity_scale: float
 
 

@@ -59,7 +59,7 @@ def summary(case) -> str:
 
     vel = max(case.time.velocity_scale, float(np.abs(st.u).max(initial=0)))
     acc = float(np.linalg.norm(np.asarray(case.physics.gravity) + np.asarray(case.physics.body_force)))
-    dt = next_dt(case.time, case.discretisation.dx, case.h, vel, case.physics.nu, acc, 0.0)
+    dt = next_dt(case.time, case.discretisation.dx, case.h, vel, case.physics.nu, acc, 0.0, acc)
     lines.append(f"  estimated dt {dt:.3e} s (start), about {case.time.t_end / dt:.0f} steps to "
                  f"t_end = {case.time.t_end:g} s (more once the flow speeds up)")
     lines.append(f"  PPE source {case.scheme.ppe_source}, free surface {case.scheme.free_surface} "

@@ -121,7 +121,8 @@ class ISPHStep:
         self.rebuild(st)
         if st.dt <= 0:
             st.dt = timestep.next_dt(self.case.time, self.dx, self.h, float(np.abs(st.u).max(initial=0)),
-                                     self.case.physics.nu, float(np.linalg.norm(self.accel)), 0.0)
+                                     self.case.physics.nu, float(np.linalg.norm(self.accel)), 0.0,
+                                     float(np.linalg.norm(self.accel)))
 
     # -- one step -------------------------------------------------------------------------------
     def step(self, st) -> StepInfo:
@@ -334,8 +335,12 @@ class ISPHStep:
         umax = dom.allreduce(float(np.sqrt(np.max(np.sum(st.u[mv] ** 2, axis=1), initial=0.0))), "max")
         amax = dom.allreduce(float(np.sqrt(np.max(np.sum((st.u[mv] - wk.u_n) ** 2, axis=1), initial=0.0)))
                              / dt, "max")
+
         nu_t = dom.allreduce(float(self.nu_t.max(initial=0.0)), "max") if self.sps else 0.0
-        st.dt = timestep.next_dt(case.time, self.dx, self.h, umax, case.physics.nu + nu_t, amax, dt)
+        # the applied body force limits dt even where the pressure balances it: in a fluid at rest the
+        # net acceleration is ~0, and dt would grow until the projection goes unstable
+        st.dt = timestep.next_dt(case.time, self.dx, self.h, umax, case.physics.nu + nu_t, amax, dt,
+                                 float(np.linalg.norm(self.accel)))
         if st.dt < case.time.dt_min:
             raise SimulationError(f"time step {st.dt:.3e} s fell below dt_min = {case.time.dt_min:.3e} s at "
                                   f"step {st.step}, t = {st.t:.6g} s (max |u| = {umax:.3g} m/s, "
