@@ -253,14 +253,10 @@ class ParallelDomain(Domain):
     def _build_halo(self, state) -> None:
         n, dim = state.n_owned, state.dim
         x = state.x[:n]
-        ext = np.full((self.size, 2, dim), np.nan)
-        if n:
-            ext[self.rank] = x.min(axis=0), x.max(axis=0)
-        ext = self.allreduce_array(np.nan_to_num(ext, nan=0.0), "sum")  # one rank fills each slot
-        empty = np.asarray(self.allgather(n == 0))
-        box_lo = ext[:, 0] - self.halo
-        box_hi = ext[:, 1] + self.halo
-        box_lo[empty], box_hi[empty] = np.inf, -np.inf
+        inf = np.full(dim, np.inf)
+        ext = self.allgather((x.min(axis=0), x.max(axis=0)) if n else (inf, -inf))  # an empty rank gets none
+        box_lo = np.array([e[0] for e in ext]) - self.halo
+        box_hi = np.array([e[1] for e in ext]) + self.halo
         L = self.hi - self.lo
         per_axis = [(0.0, -1.0, 1.0) if self.periodic[ax] else (0.0,) for ax in range(dim)]
         dests, idx, shifts = [], [], []

@@ -18,9 +18,12 @@ def _ids(st, idx, limit=8) -> str:
 def _collective(domain, message: str | None) -> None:
     """Raise on every rank if any rank found a problem (a rank raising alone would leave the others
     waiting in the next exchange); the message is the first rank's that has one."""
-    messages = [m for m in domain.allgather(message) if m] if domain.size > 1 else [message] * bool(message)
-    if messages:
-        raise SimulationError(messages[0])
+    if domain.size == 1:
+        if message:
+            raise SimulationError(message)
+        return
+    if domain.allreduce(int(message is not None), "max"):  # the messages travel only on failure
+        raise SimulationError(next(m for m in domain.allgather(message) if m))
 
 
 def check_finite(st, rows: np.ndarray, domain) -> None:

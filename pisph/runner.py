@@ -222,7 +222,7 @@ class Simulation:
         if st.step == 0 and self.next_output <= st.t + 1e-12:
             self._output()
         t_wall0 = time.perf_counter()
-        t0_sim, steps, ps_total, stopped_by = st.t, 0, 0, 0
+        t0_sim, steps, ps_local, stopped_by = st.t, 0, 0, 0
         while st.t < case.time.t_end * (1 - 1e-12) and (max_steps is None or steps < max_steps):
             st.dt = min(st.dt, case.time.t_end - st.t) if case.time.t_end - st.t > 0.01 * st.dt else st.dt
             good = st.copy()
@@ -234,9 +234,9 @@ class Simulation:
                 log.error("run stopped: %s; last good state written to %s", msg, path)
                 raise RunFailed(f"{msg}; last good state: {path}") from e
             steps += 1
-            ps_total += dom.allreduce(st.n_owned)
+            ps_local += st.n_owned  # reduced only when it is printed: no collective per step for a statistic
             if steps % case.output.log_every == 0:
-                self._progress(info, t_wall0, t0_sim, ps_total)
+                self._progress(info, t_wall0, t0_sim, dom.allreduce(ps_local))
                 self._log_ranks()
             if st.t >= self.next_output - 1e-12:
                 self._output()
@@ -250,6 +250,7 @@ class Simulation:
                             "--restart latest", stopped_by, st.step, st.t, path)
                 break
         wall = time.perf_counter() - t_wall0
+        ps_total = dom.allreduce(ps_local)
         if self.write_output and not stopped_by:
             self.checkpoint()
         log.info("finished: %d steps in %.2f s (%.3g Mparticle-steps/s)", steps, wall,
