@@ -38,7 +38,6 @@ class ParallelDomain(Domain):
         self.rebalance_every = int(rebalance_every)
         self.tree = None
         self.timings = {"halo": 0.0, "migration": 0.0}
-        self.last_imbalance = 1.0
         self._step_checked = 0
         self._send_idx = np.empty(0, np.int64)
         self._send_shift = np.empty((0, self.lo.size))
@@ -103,14 +102,12 @@ class ParallelDomain(Domain):
     def _maybe_rebalance(self, state) -> None:
         loads = self.loads(state)
         before = float(loads.max() / max(loads.mean(), 1e-300))
-        self.last_imbalance = before
         if before <= self.rebalance_threshold:
             return
         self.tree = self._bisect(state)
         self._migrate(state)
         loads = self.loads(state)
         after = float(loads.max() / max(loads.mean(), 1e-300))
-        self.last_imbalance = after
         if self.rank == 0:
             log.info("rebalanced at step %d: load imbalance (max/mean) %.3f -> %.3f", state.step, before,
                      after)
@@ -122,8 +119,7 @@ class ParallelDomain(Domain):
         n, dim = state.n_owned, state.dim
         x = state.x[:n]
         w = np.asarray(self.weight(state), float)
-        inf = np.full(dim, np.inf)
-        nodes = [{"r0": 0, "r1": self.size, "lo": -inf, "hi": inf, "axis": -1, "cut": 0.0, "kids": (-1, -1)}]
+        nodes = [_node(0, self.size)]
         assign = np.zeros(n, np.int64)
         level = [0]
         while level:
@@ -146,15 +142,8 @@ class ParallelDomain(Domain):
                 nd = nodes[k]
                 half = nd["r0"] + (nd["r1"] - nd["r0"]) // 2
                 ax, cut = axes[s], cuts[s]
-                lo_l, hi_l = nd["lo"].copy(), nd["hi"].copy()
-                hi_l[ax] = cut
-                lo_r, hi_r = nd["lo"].copy(), nd["hi"].copy()
-                lo_r[ax] = cut
                 left, right = len(nodes), len(nodes) + 1
-                nodes.append({"r0": nd["r0"], "r1": half, "lo": lo_l, "hi": hi_l, "axis": -1, "cut": 0.0,
-                              "kids": (-1, -1)})
-                nodes.append({"r0": half, "r1": nd["r1"], "lo": lo_r, "hi": hi_r, "axis": -1, "cut": 0.0,
-                              "kids": (-1, -1)})
+                nodes += [_node(nd["r0"], half), _node(half, nd["r1"])]
                 nd.update(axis=ax, cut=cut, kids=(left, right))
                 mine = assign == k
                 assign[mine] = np.where(x[mine, ax] < cut, left, right)
@@ -189,17 +178,11 @@ class ParallelDomain(Domain):
         return [float(0.5 * (lo[s] + hi[s])) for s in range(len(split))]
 
     def _tree_arrays(self, nodes) -> dict:
-        m = len(nodes)
-        tree = {"axis": np.array([nd["axis"] for nd in nodes], np.int64),
+        return {"axis": np.array([nd["axis"] for nd in nodes], np.int64),
                 "cut": np.array([nd["cut"] for nd in nodes]),
                 "left": np.array([nd["kids"][0] for nd in nodes], np.int64),
                 "right": np.array([nd["kids"][1] for nd in nodes], np.int64),
                 "rank": np.array([nd["r0"] for nd in nodes], np.int64)}
-        leaves = [k for k in range(m) if nodes[k]["kids"][0] < 0]
-        order = sorted(leaves, key=lambda k: nodes[k]["r0"])
-        tree["box_lo"] = np.array([nodes[k]["lo"] for k in order])
-        tree["box_hi"] = np.array([nodes[k]["hi"] for k in order])
-        return tree
 
     def owner(self, x: np.ndarray) -> np.ndarray:
         """The rank whose box holds each point."""
@@ -305,6 +288,11 @@ class ParallelDomain(Domain):
     @property
     def n_ghost(self) -> int:
         return int(self._recv_counts.sum())
+
+
+def _node(r0: int, r1: int) -> dict:
+    """A box of the bisection tree holding ranks r0 .. r1 - 1; ``axis``/``cut``/``kids`` once split."""
+    return {"r0": r0, "r1": r1, "axis": -1, "cut": 0.0, "kids": (-1, -1)}
 
 
 def _width(a: np.ndarray) -> int:
