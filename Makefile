@@ -9,7 +9,7 @@ export OMPI_MCA_rmaps_base_oversubscribe=1
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache
 MPIRUN  ?= mpirun --oversubscribe -n
 
-.PHONY: setup run test lint bench clean
+.PHONY: setup run test test-slow lint bench clean
 
 setup:
 	@tools/setup.sh
@@ -28,6 +28,10 @@ test: setup lint
 	$(PY) -m pytest -q tests
 	$(HANG) $(MPIRUN) 2 $(MPITEST)
 	$(HANG) $(MPIRUN) 3 $(MPITEST) -k "hydrostatic_2d or halo or restart"
+
+# the runs of many minutes left out of `make test` (the coarse cylinder case on 2 ranks, ~10 min here)
+test-slow: setup
+	$(PY) -m pytest -q -m long tests/physics
 
 bench: setup
 	$(PY) benchmarks/throughput.py

@@ -332,8 +332,20 @@ def _fields_check(c: Mapping[str, Any]) -> str | None:
     return None if "x" in c["output.fields"] else 'fields must include "x"'
 
 
+def _inflow_check(c: Mapping[str, Any]) -> str | None:
+    kind, mean, u_star = c["geometry.inflow_profile"], c["geometry.mean_velocity"], c["geometry.u_star"]
+    if kind == "table":
+        return None if c["geometry.profile_table"] is not None else \
+            "inflow_profile = 'table' with geometry.profile_table = 'file.csv'"
+    if kind == "uniform" and mean is None:
+        return "inflow_profile = 'uniform' with geometry.mean_velocity > 0"
+    if kind == "log" and mean is None and u_star is None:
+        return "inflow_profile = 'log' with geometry.mean_velocity > 0 or geometry.u_star > 0"
+    return None
+
+
 OUTPUT_FIELDS = ("x", "u", "p", "rho", "mass", "rho0", "normal", "kind", "gid", "parent_gid")
-GEOMETRY_TYPE_NAMES = ("tank", "dam_break", "channel", "open_channel", "periodic_box")
+GEOMETRY_TYPE_NAMES = ("tank", "dam_break", "channel", "open_channel", "flume", "periodic_box")
 _NAME_RE = r"[A-Za-z0-9_.-]+"
 _PETSC_TYPE_RE = r"[A-Za-z0-9_]+"
 
@@ -383,7 +395,60 @@ GEOMETRY_TYPES: dict[str, SectionSpec] = {
             _len("width", "width (y), 3D only", dims=(3,)),
             KeySpec("side_walls", "bool", "3D: walls at y = 0 and y = width (else periodic in y)",
                     default=True),
+            KeySpec("bed_roughness", "float", "Nikuradse roughness k_s of the bed for initial_velocity = "
+                    "log_law, m (z0 = k_s/30); unset: hydraulically smooth, z0 = nu/(9 u*)",
+                    default=None, range=_GT0),
+            KeySpec("initial_velocity", "str", "water at t = 0: at rest, or on the log law of "
+                    "u* = sqrt(g_x H) (g_x = physics.body_force; the spin-up from rest takes ~U/g_x, "
+                    "1000 s for Roulund's "
+                    "channel)", default="rest", choices=("rest", "log_law")),
         ),
+    ),
+    "flume": SectionSpec(
+        "flume", "open channel with an inlet buffer at x = 0 (prescribed profile) and an outlet buffer at "
+        "x = length (zero gradient), a bed (z = 0 is the datum of every height), side walls (3D) and "
+        "optionally a vertical circular cylinder on the bed (Wang et al. 2018 sec. 3)",
+        (
+            _len("length", "length of the water between the inlet and the outlet (x)"),
+            _len("water_depth", "water depth over the bed; the buffers hold their hydrostatic pressure"),
+            _len("width", "flume width (y), 3D only", dims=(3,)),
+            KeySpec("side_walls", "bool", "3D: walls at y = 0 and y = width (else periodic in y)",
+                    default=True, dims=(3,)),
+            _len("wall_height", "height of the side walls and the cylinder; unset means 1.3 * water_depth",
+                 default=None),
+            KeySpec("inflow_profile", "str", "inlet velocity profile u(z): the log law (u*/kappa) ln(z/z0), "
+                    "uniform, or a CSV table z,u (profile_table)", default="log",
+                    choices=("log", "uniform", "table")),
+            KeySpec("mean_velocity", "float", "depth-mean inflow velocity, m/s (log: u* is fitted to it "
+                    "unless u_star is given)", default=None, range=_GT0),
+            KeySpec("u_star", "float", "friction velocity of the log profile, m/s", default=None,
+                    range=_GT0),
+            KeySpec("bed_roughness", "float", "Nikuradse roughness k_s of a rough bed, m (z0 = k_s/30); "
+                    "unset: hydraulically smooth, z0 = nu/(9 u*)", default=None, range=_GT0),
+            KeySpec("profile_table", "str", "CSV file z,u (header line; path relative to the case file) for "
+                    "inflow_profile = table", default=None),
+            KeySpec("initial_velocity", "str", "water at t = 0: the inflow profile everywhere, or at rest "
+                    "with the inflow ramped up over ramp_time", default="profile",
+                    choices=("profile", "rest")),
+            KeySpec("ramp_time", "float", "start-up ramp of the inflow from rest, s", default=1.0,
+                    range=_GT0),
+            KeySpec("buffer_layers", "int", "particle layers of the inlet and outlet buffers (at least the "
+                    "kernel support, 2h/dx); the inner 2h solve the PPE, the rest hold the hydrostatic "
+                    "pressure",
+                    default=6, range=Range(2, 20)),
+            _len("cylinder_diameter", "diameter of a vertical cylinder on the bed, 3D only; unset: none",
+                 default=None, dims=(3,)),
+            _len("cylinder_x", "x of the cylinder axis (and of the erodible region); unset: 0.45 * length",
+                 default=None),
+            _len("cylinder_y", "y of the cylinder axis, 3D; unset: width / 2", default=None, dims=(3,)),
+            _len("erodible_radius", "bed particles within this distance of the cylinder axis are marked "
+                 "erodible (BED); unset: none", default=None),
+        ),
+        (_cmp("geometry", "water_depth", "<", "wall_height"),
+         _cmp("geometry", "cylinder_x", "<", "length"),
+         _cmp("geometry", "cylinder_y", "<", "width"),
+         Constraint("inflow_profile", "log and uniform need mean_velocity (log: or u_star); table needs "
+                    "profile_table", lambda c: _inflow_check(c), verb="is incomplete")),
     ),
     "periodic_box": SectionSpec(
         "periodic_box", "fully periodic square (2D) or cube (3D)",
@@ -450,6 +515,10 @@ SCHEMA: dict[str, SectionSpec] = {
                     "pressure with the correction (default; a resting tank stays at rest), or the symmetric "
                     "form of eq. (10), which conserves momentum but pushes the free surface",
                     default="difference", choices=("symmetric", "difference")),
+            KeySpec("surface_damping", "float", "alpha of the free-surface damping: an extra viscosity "
+                    "alpha h sqrt(|g| h) on the free-surface particles, fading to zero one support inside; "
+                    "0 (the paper) leaves particle-scale surface oscillations undamped, which grow at low "
+                    "viscosity", default=0.1, range=Range(0.0, 1.0)),
             KeySpec("position_update", "str", "position update", default="centred",
                     choices=("centred", "mps")),
             KeySpec("shifting", "str", "particle shifting: none (the paper) or the Fickian shift of "
@@ -604,6 +673,7 @@ class Scheme:
     free_surface_threshold: float
     dummy_pressure: str
     pressure_gradient: str
+    surface_damping: float
     position_update: str
     shifting: str
     shifting_coefficient: float

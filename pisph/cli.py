@@ -1,4 +1,4 @@
-"""Command line: ``pisph run | check``.
+"""Command line: ``pisph run | check | info | export | post``.
 
 Exit codes: 0 success, 2 bad input (case file, run directory), 3 the run stopped on a guard.
 """
@@ -36,7 +36,28 @@ def _parser() -> argparse.ArgumentParser:
     exp.add_argument("run_dir")
     exp.add_argument("--vtu", action="store_true", required=True, help="VTU via meshio, into RUN/vtu/")
     exp.add_argument("--overwrite", action="store_true", help="replace an earlier export")
+    post = sub.add_parser("post", help="measurements of a flume run into RUN/post/: gauges, C_p, bed shear "
+                          "map, vorticity slices (PNG, CSV, summary.json)")
+    post.add_argument("run_dir")
+    post.add_argument("--from", dest="t_from", type=float, default=None, metavar="T",
+                      help="start of the time averages, s (default: half of t_end)")
     return p
+
+
+def _post(args) -> int:
+    import json
+
+    from .post.flume import report
+
+    try:
+        summary = report(args.run_dir, args.t_from)
+    except (FileNotFoundError, ValueError, CaseError) as e:
+        _say(f"pisph: error: {e}", file=sys.stderr)
+        return 2
+    summary.pop("flume", None)
+    _say(json.dumps(summary, indent=2))
+    _say(f"pisph: report in {args.run_dir}/post/ (summary.json, *.csv, *.png)")
+    return 0
 
 
 def summary(case) -> str:
@@ -92,6 +113,8 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         _say(f"pisph: {len(files)} VTU files in {files[0].parent}/ (open particles.pvd for the time series)")
         return 0
+    if args.command == "post":
+        return _post(args)
     if args.command == "info":
         from .io.info import run_info
 

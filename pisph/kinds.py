@@ -18,6 +18,7 @@ NAMES = {FLUID: "fluid", TURBID: "turbid", WALL: "wall", DUMMY: "dummy", BED: "b
 MOVING = (FLUID, TURBID)  # integrated by the momentum equation
 SOLID = (WALL, BED)  # fixed unknowns of the PPE
 DUMMIES = (DUMMY, BED_DUMMY)  # pressure tied to a parent
+BUFFERS = (INLET, OUTLET)  # prescribed motion; PPE unknowns next to the fluid, Dirichlet further out
 
 
 def mask(kind: np.ndarray, kinds) -> np.ndarray:

@@ -16,7 +16,7 @@ def density_rate(x, u, mass, rho, rho0, kind, query, offsets, indices, h, wfac, 
                  divr_out, wet_out):
     """Summation density, Wang et al. 2018 eq. (9); the HS rate sig_i = (1/rho0_i) sum_j M_j u_ij.grad_i W_ij
     (SPEC 3.5, the exact time derivative of eq. (9)); div r = -sum_j V_j r_ij.grad_i W_ij (Lee et al. 2008);
-    and ``wet_out``, the part of the summation density carried by fluid and TWP particles.
+    and ``wet_out``, the part of the summation density carried by water (fluid, TWP and buffer particles).
     """
     dim = x.shape[1]
     h_inv = 1.0 / h
@@ -35,7 +35,7 @@ def density_rate(x, u, mass, rho, rho0, kind, query, offsets, indices, h, wfac, 
             r = np.sqrt(r2)
             wij = mass[j] * w(r, h_inv, wfac)
             s_rho += wij
-            if kind[j] <= 1:  # FLUID, TURBID
+            if kind[j] <= 1 or kind[j] >= 7:  # FLUID, TURBID, INLET, OUTLET
                 s_wet += wij
             if r > 1e-12:
                 f = dwdr(r, h_inv, dwfac) / r  # grad_i W_ij = f r_ij
@@ -165,12 +165,15 @@ def _row_dot(m, i, e, v0, v1, v2):
 
 
 @njit(parallel=True, cache=True)
-def viscous_sps_accel(x, u, mass, rho, tau, query, offsets, indices, h, dwfac, nu, eta2, use_tau, out):
+def viscous_sps_accel(x, u, mass, rho, tau, query, offsets, indices, h, dwfac, nu, nu_extra, eta2, use_tau,
+                      out):
     """Laminar viscosity in the Morris et al. (1997) / Shao & Lo (2003) form (SPEC 4.1, replacing the
     garbled eq. (12)), plus the SPS stress divergence of Wang et al. 2018 eq. (11) when ``use_tau``:
     (1/rho div tau)_i = sum_j M_j (tau_j/rho_j^2 + tau_i/rho_i^2) . grad_i W_ij.
-    Wall and dummy particles take part with u = 0 (no-slip) and tau = 0.
+    Wall and dummy particles take part with u = 0 (no-slip) and tau = 0. ``nu_extra`` (per particle, or
+    empty) adds the pair viscosity (nu_extra_i + nu_extra_j)/2: the free-surface damping.
     """
+    extra = nu_extra.size > 0
     dim = x.shape[1]
     h_inv = 1.0 / h
     r2max = 4.0 * h * h
@@ -185,7 +188,8 @@ def viscous_sps_accel(x, u, mass, rho, tau, query, offsets, indices, h, dwfac, n
                 continue
             r = np.sqrt(r2)
             f = dwdr(r, h_inv, dwfac) / r  # grad_i W_ij = f r_ij ; r_ij.grad_i W_ij = f r2
-            c = 4.0 * mass[j] * nu * f * r2 / ((rho[i] + rho[j]) * (r2 + eta2))
+            nu_ij = nu + 0.5 * (nu_extra[i] + nu_extra[j]) if extra else nu
+            c = 4.0 * mass[j] * nu_ij * f * r2 / ((rho[i] + rho[j]) * (r2 + eta2))
             d0 = x[i, 0] - x[j, 0]
             d1 = x[i, 1] - x[j, 1]
             d2 = x[i, 2] - x[j, 2] if dim == 3 else 0.0

@@ -35,11 +35,11 @@ def rhs(source: str, dt: float, rho_star, rho0, sig_star, div_star, eps_n, sig_n
 
 
 def number_unknowns(kind, free_surface, n_owned, row_start, cell_key=None):
-    """Global row of each owned unknown (fluid, turbid, wall, bed not at the free surface), else -1.
+    """Global row of each owned unknown (fluid, turbid, wall, bed, buffer not Dirichlet), else -1.
     Numbered in the neighbour list's (cell, index) order when ``cell_key`` is given: the columns of a
     row then come out nearly sorted, and merging them costs little."""
     k = kind[:n_owned]
-    is_unknown = kinds.mask(k, kinds.MOVING + kinds.SOLID) & ~free_surface[:n_owned]
+    is_unknown = kinds.mask(k, kinds.MOVING + kinds.SOLID + kinds.BUFFERS) & ~free_surface[:n_owned]
     col = np.full(kind.shape[0], -1, np.int64)
     idx = np.flatnonzero(is_unknown)
     if cell_key is not None:

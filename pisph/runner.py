@@ -19,7 +19,7 @@ from .case import Case, dump_case_toml
 from .diagnostics import SimulationError
 from .geometry import build_scene
 from .io.checkpoint import read_checkpoint, write_checkpoint
-from .io.probes import ProbeWriter, interpolate_probes
+from .io.probes import BalanceWriter, ProbeWriter, interpolate_probes
 from .io.rundir import prepare_run_dir, setup_logging
 from .io.snapshots import SnapshotWriter
 from .linalg import PressureSolver, SolverError
@@ -102,6 +102,15 @@ def combine_probes(domain, u, p, wsum):
                 np.where(s > 0, tot[:, -2] / s, np.nan))
 
 
+def last_steps(dt: float, remaining: float) -> float:
+    """dt for landing on t_end: within two steps of it, the remaining time in equal steps (between dt/2 and
+    dt), never one sliver of a step. The projection's pressure scales as 1/dt (its source as 1/dt^2): a
+    final step of 1 % of dt gives the last snapshot a pressure field a hundred times too large."""
+    if remaining <= 0.01 * dt or remaining >= 2.0 * dt:
+        return dt
+    return remaining / math.ceil(remaining / dt - 1e-9)
+
+
 def _fmt_eta(s: float) -> str:
     if not math.isfinite(s):
         return "--"
@@ -150,6 +159,9 @@ class Simulation:
         if case.output.probes and self.domain.rank == 0:
             self.probes = ProbeWriter(self.run_dir, np.asarray(case.output.probes, float), case.dim,
                                       resume_step=st.step if restart is not None else None)
+        self.balance = None
+        if self.stepper.openbc is not None and self.domain.rank == 0 and write_output:
+            self.balance = BalanceWriter(self.run_dir, resume_step=st.step if restart is not None else None)
         self.next_output = float(st.extra.get("next_output", 0.0))
         self.next_checkpoint = float(st.extra.get("next_checkpoint", case.output.checkpoint_every))
 
@@ -165,6 +177,15 @@ class Simulation:
             up, pp = combine_probes(self.domain, up, pp, ws)
             if self.probes is not None:
                 self.probes.write(st.t, st.step, up, pp)
+        if self.stepper.openbc is not None:
+            counts = self.stepper.openbc.balance(st)
+            c = counts
+            gap = c["stored"] - st.extra["stored0"] - c["inflow"] + c["outflow"] + c["backflow"]
+            log.info("open boundaries at t = %.4g s: %d fluid particles stored, %d in, %d out, "
+                     "%d pushed back (stored - initial - in + out + back = %d)", st.t, c["stored"],
+                     c["inflow"], c["outflow"], c["backflow"], gap)
+            if self.balance is not None:
+                self.balance.write(st.t, st.step, counts)
         self.next_output += self.case.output.every
 
     def checkpoint(self, st=None) -> Path:
@@ -213,7 +234,7 @@ class Simulation:
 
     def _run(self, max_steps, stop: StopRequest) -> RunResult:
         case, st, dom = self.case, self.state, self.domain
-        work = kinds.mask(st.kind[: st.n_owned], kinds.MOVING + kinds.SOLID)
+        work = kinds.mask(st.kind[: st.n_owned], kinds.MOVING + kinds.SOLID + kinds.BUFFERS)
         n_work, n_all = dom.allreduce(int(np.count_nonzero(work))), dom.allreduce(st.n_owned)
         log.info("case %s: %d particles (%d fluid/solid unknowns), dx = %g m, h = %g m, t_end = %g s",
                  case.name, n_all, n_work, case.discretisation.dx, case.h, case.time.t_end)
@@ -224,7 +245,7 @@ class Simulation:
         t_wall0 = time.perf_counter()
         t0_sim, steps, ps_local, stopped_by = st.t, 0, 0, 0
         while st.t < case.time.t_end * (1 - 1e-12) and (max_steps is None or steps < max_steps):
-            st.dt = min(st.dt, case.time.t_end - st.t) if case.time.t_end - st.t > 0.01 * st.dt else st.dt
+            st.dt = last_steps(st.dt, case.time.t_end - st.t)
             good = st.copy()
             try:
                 info = self.stepper.step(st)

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import freesurface, kinds, neighbours, operators, ppe, shifting, timestep, viscosity
+from .boundaries import walls
 from .diagnostics import SimulationError, check_finite, check_inside
 from .kernel import factors, w_array
 
@@ -58,11 +59,17 @@ class ISPHStep:
         self.consistent = case.scheme.laplacian == "consistent"
         self.hydrostatic_neumann = case.scheme.dummy_pressure == "hydrostatic"
         self.shift = case.scheme.shifting != "none"
+        self.surface_nu = case.scheme.surface_damping * self.h * np.sqrt(np.linalg.norm(self.g) * self.h)
         self.symmetric = case.scheme.pressure_gradient == "symmetric"
         # the summation density of a full lattice (0.9998 rho0 in 2D, 1.0008 rho0 in 3D, SPEC 1): the
         # density error and density-invariance source are measured from it, or a resting fluid would
         # see a uniform spurious source
         self.lattice_density = lattice_sum(self.dim, d.h_factor)
+        self.openbc = None
+        if case.geometry.type == "flume":  # closed boxes and periodic channels run no open-boundary code
+            from .boundaries.openbc import OpenBoundaries
+
+            self.openbc = OpenBoundaries(case, domain)
         self.nl = None
         self.unmigrated = False
         self.nu_t = None
@@ -79,7 +86,9 @@ class ISPHStep:
         n = st.n_owned
         self.moving = np.flatnonzero(kinds.mask(k[:n], kinds.MOVING))
         self.solid = np.flatnonzero(kinds.mask(k[:n], kinds.SOLID))
-        rows = np.concatenate([self.moving, self.solid])
+        # buffer particles are rows of the density and PPE sums, like walls whose velocity is prescribed
+        self.buffers = np.flatnonzero(kinds.mask(k[:n], kinds.BUFFERS))
+        rows = np.concatenate([self.moving, self.solid, self.buffers])
         candidates = np.flatnonzero(k != kinds.DORMANT)
         origin = self.domain.grid_origin(st.x[candidates])
         self.nl = neighbours.build(st.x, rows, candidates, self.radius, origin, st.gid)
@@ -119,6 +128,8 @@ class ISPHStep:
     def initialise(self, st) -> None:
         self.rebuilds = 0
         self.rebuild(st)
+        if self.openbc is not None:  # after the first rebuild: every rank then holds only its share
+            self.openbc.initialise(st)
         if st.dt <= 0:
             st.dt = timestep.next_dt(self.case.time, self.dx, self.h, float(np.abs(st.u).max(initial=0)),
                                      self.case.physics.nu, float(np.linalg.norm(self.accel)), 0.0,
@@ -183,13 +194,32 @@ class ISPHStep:
             viscosity.sps_stress(grad, st.rho, mv, cs_dx2, self.tau, self.nu_t)
             dom.refresh_array(self.tau, n)
         operators.viscous_sps_accel(st.x, st.u, st.mass, st.rho, self.tau, mv, mv_off, nl.indices, self.h,
-                                    self.dwfac, case.physics.nu, self.eta2, self.sps, acc)
+                                    self.dwfac, case.physics.nu, self._surface_viscosity(st, rho_n),
+                                    self.eta2, self.sps, acc)
         x_n = st.x[mv].copy()
         u_n = st.u[mv].copy()
         st.u[mv] = u_n + dt * (acc[mv] + self.accel)
         st.x[mv] = x_n + dt * st.u[mv]
+        if self.openbc is not None:
+            self.openbc.advance(st, dt)
         dom.refresh(st, ("x", "u"))
         return Work(rho_n, sig_n, eps_n, None, None, None, None, x_n, u_n, st.x[mv].copy(), dt)
+
+    def _surface_viscosity(self, st, rho_n) -> np.ndarray:
+        """Free-surface damping: nu_s = alpha h sqrt(|g| h) on the surface particles, fading with the
+        summation-density deficit to zero one kernel support inside (rho^n = 0.9 rho0 -> 1, rho0 -> 0).
+        ISPH with a Dirichlet surface has no dissipation of its own at the scale of a particle: at
+        nu = 1e-6 one surface particle displaced by 0.3 dx seeds an oscillation that grows until the run
+        blows up (2 s in a 0.2 m tank at dx = 0.02 m); a uniform nu of 4e-4 m^2/s damps it, this band
+        damps it without touching the bulk's Reynolds number."""
+        if self.surface_nu == 0.0:
+            return np.zeros(0)
+        band = st.rho0 * (1.0 - self.case.scheme.free_surface_threshold)
+        deficit = (st.rho0 * self.lattice_density - rho_n) / band
+        nu_s = self.surface_nu * np.clip(deficit, 0.0, 1.0)
+        nu_s[~kinds.mask(st.kind, kinds.MOVING)] = 0.0
+        self.domain.refresh_array(nu_s, st.n_owned)
+        return nu_s
 
     def _density_at_star(self, st, wk: Work) -> None:
         """Step 5: summation density, HS rate and div r at r*."""
@@ -263,13 +293,16 @@ class ISPHStep:
         """Step 7: number the unknowns, fold the dummies, assemble and solve; P on every particle."""
         nl, n, dom, case = self.nl, st.n_owned, self.domain, self.case
         t0 = time.perf_counter()
+        fix = np.zeros(st.n)  # Dirichlet values: 0 at the free surface, the last value at a pin
+        if self.openbc is not None:
+            self.openbc.dirichlet(st, fs, fix)
+            dom.refresh_array(fs, n)
         col, unknowns = ppe.number_unknowns(st.kind, fs, n, 0, nl.cell_key)
         row_start = dom.exscan(unknowns.size)
         col[unknowns] += row_start
         n_glob = dom.allreduce(unknowns.size)
         dom.refresh_array(col, n)
         off = np.zeros(st.n)
-        fix = np.zeros(st.n)  # Dirichlet values: 0 at the free surface, the last value at a pin
         if pin >= 0:
             fix[pin] = st.p[pin]
         ppe.fold_dummies(st.kind, st.x, st.rho0, self.parent, col, off, fix, self.g,
@@ -283,6 +316,10 @@ class ISPHStep:
         rhs = ppe.rhs(case.scheme.ppe_source, dt, st.rho[u], rho_ref, wk.sig_s[u],
                       None if wk.div_s is None else wk.div_s[u], wk.eps_n[u], wk.sig_n[u],
                       case.scheme.density_relaxation)
+        if self.openbc is not None:
+            # the buffers' velocities are prescribed: a source there could never be satisfied, so their
+            # rows only carry the pressure smoothly (Laplace) from the fluid to the Dirichlet part
+            rhs[kinds.mask(st.kind[u], kinds.BUFFERS)] = 0.0
         if pin >= 0 or n_fs == 0:  # a pure-Neumann problem is solvable only for a mean-free source
             rhs -= dom.allreduce(float(rhs.sum())) / max(n_glob, 1)
         indptr, cols, vals, b = ppe.assemble(st.x, st.mass, st.rho, col, off, fix, rhs, u, qpos[u], nl,
@@ -320,6 +357,9 @@ class ISPHStep:
             st.x[mv] = wk.x_n + 0.5 * dt * (wk.u_n + st.u[mv])
         else:  # MPS-style, first order
             st.x[mv] = wk.x_n + dt * st.u[mv]
+        moved = np.zeros(st.n)
+        walls.keep_out(st.x, st.u, st.normal, st.kind, mv, mv_off, nl.indices, self.dx, moved)
+        self.kept_out = int(np.count_nonzero(moved[mv] > 0))
         if self.shift:
             self.domain.refresh(st, ("x", "u"))
             shifting.shift(self, st, fs)
@@ -345,6 +385,8 @@ class ISPHStep:
             raise SimulationError(f"time step {st.dt:.3e} s fell below dt_min = {case.time.dt_min:.3e} s at "
                                   f"step {st.step}, t = {st.t:.6g} s (max |u| = {umax:.3g} m/s, "
                                   f"max |a| = {amax:.3g} m/s^2): the run is unstable")
+        if self.openbc is not None and self.openbc.exchange(st):
+            self.rebuild(st)  # particles entered, left or changed kind: new rows and neighbour lists
         info = StepInfo()
         info.umax = umax
         return info

@@ -25,11 +25,13 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
         i = rows[a]
         gc = np.zeros(dim)
         gu = np.zeros((dim, dim))
+        near = is_fs[i]
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
             r2 = dist2(x, i, j)
             if r2 >= r2max or r2 < 1e-24:
                 continue
+            near = near or is_fs[j]
             r = np.sqrt(r2)
             vf = mass[j] / rho[j] * dwdr(r, h_inv, dwfac) / r
             ten = 1.0 + TENSILE_R * (w(r, h_inv, wfac) / w_dx) ** TENSILE_N
@@ -41,7 +43,10 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
         for d in range(dim):
             umag += u[i, d] * u[i, d]
         dr = -min(coeff * h * np.sqrt(umag) * dt, MAX_DIFFUSION * h * h) * gc
-        if is_fs[i]:  # keep only the tangential part at the surface, whose normal is -grad C
+        # keep only the tangential part at and next to the surface (normal -grad C): the truncated
+        # support's grad C would otherwise push the layer under the surface down, against the projection
+        # pushing it back, a standing w of ~g dt that the flume's free surface does not survive
+        if near:
             nn = np.sqrt(np.sum(gc * gc))
             if nn > 0:
                 nv = gc / nn

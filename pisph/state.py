@@ -62,6 +62,13 @@ class ParticleState:
             b[: self.n_owned] = a[: self.n_owned]
             setattr(self, name, b)
 
+    def edit_owned(self, keep: np.ndarray, added: dict[str, np.ndarray]) -> None:
+        """Owned particles become ``owned[keep]`` followed by ``added`` (every field); the ghosts are
+        dropped, so a ``Domain.setup`` must follow."""
+        for name, a in self.owned().items():
+            setattr(self, name, np.concatenate([a[keep], added[name].astype(a.dtype, copy=False)]))
+        self.n_owned = self.x.shape[0]
+
     def copy(self) -> ParticleState:
         arrays = {k: v.copy() for k, v in self.arrays().items()}
         return ParticleState(dim=self.dim, n_owned=self.n_owned, t=self.t, step=self.step, dt=self.dt,

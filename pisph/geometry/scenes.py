@@ -124,7 +124,11 @@ def open_channel(case) -> Scene:
         origin.append(dx if side else 0.5 * dx)
     fx = grid(counts + [nz], dx, origin + [dx])
     rho0 = case.physics.rho0
-    st = _assemble(dim, dx, rho0, fx, walls, fluid_p=_hydrostatic(fx[:, -1], top, rho0, g))
+    u = None
+    if gp["initial_velocity"] == "log_law":
+        u = np.zeros_like(fx)
+        u[:, 0] = log_law(case, top)(fx[:, -1])
+    st = _assemble(dim, dx, rho0, fx, walls, fluid_u=u, fluid_p=_hydrostatic(fx[:, -1], top, rho0, g))
     lo, hi = walls.x.min(axis=0), walls.x.max(axis=0)
     lo[0], hi[0] = 0.0, lengths[0]
     hi[-1] = max(hi[-1], height)
@@ -132,6 +136,20 @@ def open_channel(case) -> Scene:
     if dim == 3 and not side:
         lo[1], hi[1] = 0.0, lengths[1]
     return Scene(st, lo, hi, tuple(periodic), {"water_depth": top, "free_surface_z": top})
+
+
+def log_law(case, depth: float):
+    """The log law of the body force's u* = sqrt(g_x H) over the bed (smooth or geometry.bed_roughness)."""
+    from ..boundaries.openbc import InflowProfile, smooth_z0
+
+    gx = case.physics.body_force[0]
+    if gx <= 0:
+        raise CaseError(f"{case.path}: key 'geometry.initial_velocity' = 'log_law' needs a body force along "
+                        f"+x; physics.body_force = {list(case.physics.body_force)}")
+    u_star = math.sqrt(gx * depth)
+    ks = case.geometry.params["bed_roughness"]
+    z0 = ks / 30.0 if ks else smooth_z0(u_star, case.physics.nu)
+    return InflowProfile("log", 0.0, u_star, z0, max(0.5 * case.discretisation.dx, math.e * z0))
 
 
 def periodic_box(case) -> Scene:
@@ -155,7 +173,14 @@ def periodic_box(case) -> Scene:
     return Scene(st, np.zeros(dim), np.full(dim, n * dx), (True,) * dim, {"length": n * dx})
 
 
-BUILDERS = {"tank": tank, "dam_break": dam_break, "channel": channel, "open_channel": open_channel,
+def flume(case) -> Scene:
+    from .flume import build
+
+    return build(case)
+
+
+BUILDERS = {"flume": flume, "tank": tank, "dam_break": dam_break, "channel": channel,
+            "open_channel": open_channel,
             "periodic_box": periodic_box}
 
 
@@ -176,6 +201,11 @@ def extent(case) -> list[float]:
         box = [gp["length"]] + ([gp["width"]] if dim == 3 else []) + [gp["height"]]
     elif t == "open_channel":
         box = [gp["length"]] + ([gp["width"]] if dim == 3 else []) + [1.2 * gp["water_depth"]]
+    elif t == "flume":
+        from .flume import wall_height
+
+        pad = 2 * (gp["buffer_layers"] + d.wall_layers) * d.dx
+        box = [gp["length"] + pad] + ([gp["width"]] if dim == 3 else []) + [wall_height(case)]
     else:
         box = [gp["length"]] * dim
     return [b + 2 * d.wall_layers * d.dx for b in box]

@@ -140,3 +140,31 @@ class ProbeWriter:
 
     def __exit__(self, *exc):
         self.close()
+
+
+BALANCE_CSV = "balance.csv"
+BALANCE_COLUMNS = ("stored", "inflow", "outflow", "backflow")
+
+
+class BalanceWriter(ProbeWriter):
+    """``balance.csv``: the open boundaries' particle counts at every output (fluid stored in the flume;
+    entered, left and pushed back since t = 0), with the probes' resume rules."""
+
+    def __init__(self, run_dir, resume_step: int | None = None):
+        self.dim = 0
+        self.points = np.zeros((0, 1))
+        self.path = Path(run_dir) / BALANCE_CSV
+        self.header = ",".join(("t", "step", *BALANCE_COLUMNS))
+        if self.path.exists():
+            self.keep_existing(resume_step)
+        else:
+            self.path.write_text(self.preamble(), encoding="utf-8")
+        self.file = open(self.path, "a", encoding="utf-8")
+
+    def preamble(self) -> str:
+        return self.header + "\n"
+
+    def write(self, t: float, step: int, counts: dict) -> None:  # noqa: D102 - one row of counts
+        self.file.write(",".join([fmt(t), str(int(step)), *(str(int(counts[c])) for c in BALANCE_COLUMNS)])
+                        + "\n")
+        self.file.flush()

@@ -31,10 +31,11 @@ GEOMETRY_2D = {
     "dam_break": {"tank_length": 1.6, "tank_height": 0.8, "column_width": 0.4, "column_height": 0.3},
     "channel": {"length": 0.5, "height": 0.2},
     "open_channel": {"length": 0.3, "water_depth": 0.1},
+    "flume": {"length": 1.0, "water_depth": 0.2, "mean_velocity": 0.2},
     "periodic_box": {"length": 1.0},
 }
 GEOMETRY_3D_EXTRA = {"tank": {"width": 0.4}, "dam_break": {"tank_width": 0.3}, "channel": {"width": 0.1},
-                     "open_channel": {"width": 0.2}, "periodic_box": {}}
+                     "open_channel": {"width": 0.2}, "flume": {"width": 0.4}, "periodic_box": {}}
 
 
 def minimal(gtype: str = "dam_break", dim: int = 2) -> dict:
@@ -233,7 +234,8 @@ def test_malformed_toml_and_missing_file(tmp_path):
         ("case", "name", "dam break", ["'case.name' = \"dam break\" is not allowed", "[A-Za-z0-9_.-]+"]),
         ("case", "description", 3, ["'case.description' must be a string"]),
         ("geometry", "type", "tnak", ["'geometry.type' = \"tnak\" is not allowed",
-                                      'one of "tank", "dam_break", "channel", "open_channel", "periodic_box"',
+                                      'one of "tank", "dam_break", "channel", "open_channel", "flume", '
+                                      '"periodic_box"',
                                       "did you mean 'tank'?"]),
         ("geometry", "column_width", 2.0, ["'geometry.column_width' = 2.0 is out of range",
                                            "allowed: column_width < tank_length (tank_length = 1.6)"]),

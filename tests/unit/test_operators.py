@@ -26,6 +26,7 @@ H = 1.2 * DX
 RHO0 = 1000.0
 DIVR = {2: 1.9815861227, 3: 2.9450657012}  # lattice div r, computed to 10 digits (SPEC.md: 1.98, 2.945)
 LATTICE_SUM = {2: 0.9997573067, 3: 1.0008095484}
+NO_EXTRA = np.zeros(0)  # no free-surface damping
 ETA2 = 0.01 * H * H  # the scheme default eta2_factor = 0.01
 DIMS = [2, 3]
 
@@ -420,13 +421,15 @@ def test_viscous_laminar_quadratic_shear(dim):
     u[:, 0] = cc * c.x[:, -1] ** 2
     tau = np.zeros((c.n, dim, dim))
     acc = np.full((c.n, dim), np.nan)
-    operators.viscous_sps_accel(c.x, u, c.mass, c.rho, tau, *nlargs(c), H, c.dwfac, nu, ETA2, False, acc)
+    operators.viscous_sps_accel(c.x, u, c.mass, c.rho, tau, *nlargs(c), H, c.dwfac, nu, NO_EXTRA, ETA2, False,
+                                acc)
     i = c.interior
     np.testing.assert_allclose(acc[i, 0], 2 * cc * nu, rtol=5e-2)
     assert np.all(acc[i, 1:] == 0.0)
     # linear in nu, and use_tau with tau = 0 changes nothing
     acc2 = np.full((c.n, dim), np.nan)
-    operators.viscous_sps_accel(c.x, u, c.mass, c.rho, tau, *nlargs(c), H, c.dwfac, 2 * nu, ETA2, True, acc2)
+    operators.viscous_sps_accel(c.x, u, c.mass, c.rho, tau, *nlargs(c), H, c.dwfac, 2 * nu, NO_EXTRA, ETA2,
+                                True, acc2)
     np.testing.assert_allclose(acc2[i], 2 * acc[i], rtol=1e-12, atol=1e-20)
 
 
@@ -442,7 +445,8 @@ def test_sps_term_matches_pressure_form(dim):
     tau = -p[:, None, None] * np.eye(dim)
     u = rng.normal(size=(c.n, dim))
     a_sps = np.full((c.n, dim), np.nan)
-    operators.viscous_sps_accel(c.x, u, c.mass, rho, tau, *nlargs(c), H, c.dwfac, 0.0, ETA2, True, a_sps)
+    operators.viscous_sps_accel(c.x, u, c.mass, rho, tau, *nlargs(c), H, c.dwfac, 0.0, NO_EXTRA, ETA2, True,
+                                a_sps)
     a_p = paccel(c, p, None, False, rho=rho)
     np.testing.assert_allclose(a_sps, a_p, rtol=0, atol=1e-12 * np.abs(a_p).max())
 

@@ -1,0 +1,44 @@
+"""Particle packing before t = 0: a few pure Fickian shifting sweeps (no velocity, no time) that even out
+the water particles where a cut lattice meets a curved wall. Walls and buffers stay put; at and next to
+the free surface only the tangential part of the shift is taken (``pisph.shifting``), so the water level
+does not move."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import kinds, neighbours, operators, shifting
+from ..kernel import factors
+from ..scheme import lattice_sum
+
+#: each sweep moves a particle by at most shifting.MAX_SHIFT dx; gaps and overlaps of a cut lattice are
+#: under a spacing, so this many sweeps close them with room to spare
+SWEEPS = 40
+
+
+def pack(st, dx: float, h: float, threshold: float, sweeps: int = SWEEPS) -> float:
+    """Move the fluid particles of ``st`` (owned = all, before the run) to a more even distribution;
+    returns the largest displacement, in dx."""
+    dim = st.dim
+    wfac, dwfac = factors(dim, h)
+    rows = np.flatnonzero(st.kind == kinds.FLUID)
+    cand = np.flatnonzero(st.kind != kinds.DORMANT)
+    x0 = st.x[rows].copy()
+    ones = np.ones_like(st.x)
+    rho_full = st.rho0 * lattice_sum(dim, h / dx)
+    for _ in range(sweeps):
+        nl = neighbours.build(st.x, rows, cand, 2.0 * h)
+        rho, sig, divr, wet = (np.zeros(st.n) for _ in range(4))
+        operators.density_rate(st.x, st.u, st.mass, st.rho, st.rho0, st.kind, rows, nl.offsets, nl.indices, h,
+                               wfac, dwfac, rho, sig, divr, wet)
+        st.rho[rows] = rho[rows]
+        fs = np.zeros(st.n, np.bool_)
+        fs[rows] = rho[rows] < threshold * rho_full[rows]
+        dr = np.zeros_like(st.x)
+        du = np.zeros_like(st.x)
+        # D = min(A h |u| dt, MAX_DIFFUSION h^2) with |u| dt = h sqrt(dim) >> h: the cap, Lind's A = 0.5
+        shifting._shift(st.x, ones, st.mass, st.rho, fs, rows, nl.offsets, nl.indices, h, wfac, dwfac, dx,
+                        1.0, h, dr, du)
+        st.x[rows] += dr[rows]
+    st.rho[:] = st.rho0
+    return float(np.linalg.norm(st.x[rows] - x0, axis=1).max(initial=0.0) / dx)

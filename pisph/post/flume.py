@@ -1,0 +1,385 @@
+"""Measurements of a flume run (Wang et al. 2018 sec. 3; Roulund et al. 2005): velocity gauges on the
+centreline, the pressure coefficient on the cylinder's upstream stagnation line and on the bed upstream,
+the bed shear stress map around the pile normalised by its undisturbed value (the paper's Fig. 21),
+vorticity and streamlines at given heights, the horseshoe vortex, and for a flume without a cylinder the
+mean velocity, free surface and particle budget over time.
+
+Heights are above the bed (z = 0). Pressure coefficients: C_p = (p - rho0 g (eta - z)) / (rho0 U^2 / 2)
+with eta the free-surface level measured upstream, next to the inlet, and U the inflow's depth mean.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import kinds
+from ..boundaries.openbc import KAPPA, inflow_profile, layout
+from ..case import load_case
+from ..geometry.flume import cylinder_x, cylinder_y
+from ..io.snapshots import SNAP_DIR, read_snapshot
+from .interpolate import shepard, water
+
+#: the paper's gauge heights (Fig. 3-4), m above the bed; those below one spacing are left out
+GAUGE_HEIGHTS = (0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
+#: centreline gauge positions, in cylinder diameters from the axis
+GAUGE_X_OVER_D = (-3.0, -2.0, -1.5, -1.0, -0.8, -0.65, -0.55, 0.55, 0.65, 0.8, 1.0, 1.5, 2.0, 3.0)
+
+
+@dataclass(frozen=True)
+class Flume:
+    dim: int
+    dx: float
+    h: float
+    rho0: float
+    g: float
+    depth: float
+    width: float
+    x_in: float
+    x_out: float
+    U: float
+    u_star: float
+    cylinder: bool
+    side_walls: bool = True
+    xc: float = 0.0
+    yc: float = 0.0
+    R: float = 0.0
+
+    @property
+    def lanes(self) -> int:
+        """Lattice columns across the flume (3D): between side walls one fewer than width / dx."""
+        return round(self.width / self.dx) - (1 if self.side_walls else 0)
+
+    @property
+    def D(self) -> float:
+        return 2.0 * self.R
+
+    @property
+    def dynamic(self) -> float:
+        return 0.5 * self.rho0 * self.U**2
+
+
+def flume(case) -> Flume:
+    gp, d = case.geometry.params, case.discretisation
+    lay, prof = layout(case), inflow_profile(case)
+    cyl = case.dim == 3 and gp.get("cylinder_diameter") is not None
+    width = gp["width"] if case.dim == 3 else 0.0
+    return Flume(case.dim, d.dx, case.h, case.physics.rho0, abs(case.physics.gravity[-1]), lay.depth, width,
+                 lay.x_in, lay.x_out, prof.mean, prof.u_star, cyl, case.dim == 3 and gp["side_walls"],
+                 cylinder_x(case), cylinder_y(case) if case.dim == 3 else 0.0,
+                 0.5 * gp["cylinder_diameter"] if cyl else 0.0)
+
+
+def snapshots(run: Path, t_from: float = 0.0) -> list[Path]:
+    files = sorted((run / SNAP_DIR).glob("snap_*.h5"))
+    return [f for f in files if read_time(f) >= t_from - 1e-12]
+
+
+def read_time(path: Path) -> float:
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        return float(f.attrs["t"])
+
+
+def _volumes(snap, fl: Flume) -> np.ndarray:
+    return fl.rho0 * fl.dx**fl.dim / snap["rho"]
+
+
+def surface_level(snap, fl: Flume, x0: float, x1: float) -> float:
+    """The water level over x0 <= x < x1 from the water's volume there, N dx^dim over the plan area (on
+    the initial lattice exactly the top layer's height): unlike the highest particle of each column, it
+    is not biased by particles that left the lattice."""
+    x = snap["x"]
+    n = int(np.count_nonzero(water(snap) & (x[:, 0] >= x0) & (x[:, 0] < x1)))
+    columns = (x1 - x0) / fl.dx * (fl.lanes if fl.dim == 3 else 1)
+    return n * fl.dx / columns
+
+
+def upstream_level(snap, fl: Flume) -> float:
+    return surface_level(snap, fl, fl.x_in + 2 * fl.h, fl.x_in + 2 * fl.h + 4 * fl.dx)
+
+
+def interpolate(snap, fl: Flume, points: np.ndarray, min_weight: float = 0.3) -> np.ndarray:
+    """(u..., p) of the water at the points, (m, dim + 1)."""
+    m = water(snap)
+    fields = np.column_stack([snap["u"][m, : fl.dim], snap["p"][m]])
+    return shepard(snap["x"][m, : fl.dim], _volumes(snap, fl)[m], fields, points, fl.h, min_weight)
+
+
+# -- the cylinder case ----------------------------------------------------------------------------------
+def gauge_points(fl: Flume) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    heights = np.array([z for z in GAUGE_HEIGHTS if z >= fl.dx - 1e-12] or [fl.dx])
+    xs = np.array([fl.xc + s * fl.D for s in GAUGE_X_OVER_D])
+    xs = xs[(xs > fl.x_in + 2 * fl.h) & (xs < fl.x_out - 2 * fl.h)]
+    pts = np.array([[x, fl.yc, z] for z in heights for x in xs])
+    return xs, heights, pts
+
+
+def stagnation_wall(snap, fl: Flume) -> np.ndarray:
+    """Cylinder wall particles on the upstream stagnation line (theta = pi), sorted by height."""
+    x, k = snap["x"], snap["kind"]
+    on = (k == kinds.WALL) & (np.abs(np.hypot(x[:, 0] - fl.xc, x[:, 1] - fl.yc) - fl.R) < 1e-6 * fl.dx) \
+        & (np.abs(x[:, 1] - fl.yc) < 1e-6 * fl.dx) & (x[:, 0] < fl.xc) & (x[:, 2] > 0.5 * fl.dx)
+    idx = np.flatnonzero(on)
+    return idx[np.argsort(x[idx, 2])]
+
+
+def bed_particles(snap, fl: Flume) -> np.ndarray:
+    x, k = snap["x"], snap["kind"]
+    on = kinds.mask(k, (kinds.WALL, kinds.BED)) & (np.abs(x[:, 2]) < 1e-9) & (x[:, 1] > 0.5 * fl.dx) \
+        & (x[:, 1] < fl.width - 0.5 * fl.dx) & (x[:, 0] > fl.x_in) & (x[:, 0] < fl.x_out)
+    if fl.cylinder:
+        on &= np.hypot(x[:, 0] - fl.xc, x[:, 1] - fl.yc) > fl.R + 0.25 * fl.dx
+    return np.flatnonzero(on)
+
+
+def bed_shear(snap, fl: Flume, idx: np.ndarray) -> np.ndarray:
+    """Wang et al. 2018 eq. (23): tau_b = rho kappa^2 |u_t|^2 with u_t the tangential part of the
+    Shepard-interpolated water velocity at the bed particle (SPEC 9.4)."""
+    u = interpolate(snap, fl, snap["x"][idx, :3], min_weight=0.02)[:, :3]
+    ut = np.hypot(u[:, 0], u[:, 1])
+    return fl.rho0 * KAPPA**2 * ut**2
+
+
+def by_gid(gid: np.ndarray, wanted: np.ndarray) -> np.ndarray:
+    """Indices of the particles with global ids ``wanted`` (all present) in a snapshot's ``gid``."""
+    order = np.argsort(gid, kind="stable")
+    return order[np.searchsorted(gid[order], wanted)]
+
+
+def _first_downstream_sign_change(xs: np.ndarray, u: np.ndarray) -> float:
+    """The first x (going downstream) where u turns from positive to negative: the separation point of
+    the horseshoe vortex on the bed; NaN if u does not reverse."""
+    ok = np.isfinite(u)
+    xs, u = xs[ok], u[ok]
+    for a in range(1, u.size):
+        if u[a - 1] > 0 >= u[a]:
+            return float(xs[a - 1] + (xs[a] - xs[a - 1]) * u[a - 1] / (u[a - 1] - u[a]))
+    return math.nan
+
+
+def cylinder_report(run: Path, fl: Flume, t_from: float) -> dict:
+    files = snapshots(run, t_from)
+    if not files:
+        raise ValueError(f"{run}: no snapshot at t >= {t_from:g} s")
+    gx, gz, gpts = gauge_points(fl)
+    near = np.arange(fl.xc - fl.R - 1.5 * fl.D, fl.xc - fl.R - 0.5 * fl.dx, 0.5 * fl.dx)
+    near = near[near > fl.x_in + 2 * fl.h]
+    hs_pts = np.column_stack([near, np.full(near.size, fl.yc), np.full(near.size, fl.dx)])
+    face = np.arange(1, max(2, int(round(0.3 * fl.depth / fl.dx))) + 1) * fl.dx
+    face_pts = np.column_stack([np.full(face.size, fl.xc - fl.R - fl.dx), np.full(face.size, fl.yc), face])
+    wake_x = fl.xc + fl.R + np.arange(1, 13) * 0.5 * fl.dx * 2
+    wake_x = wake_x[wake_x < fl.x_out - 2 * fl.h]
+    wake_pts = np.column_stack([wake_x, np.full(wake_x.size, fl.yc), np.full(wake_x.size, 0.5 * fl.depth)])
+    series, cp_st, cp_bed, tau_sum, hs_u, face_w, wake_u = [], [], [], 0.0, [], [], []
+    first = read_snapshot(files[0])
+    bed = bed_particles(first, fl)
+    st_idx = stagnation_wall(first, fl)
+    bed_line = bed[(np.abs(first["x"][bed, 1] - fl.yc) < 0.5 * fl.dx + 1e-9) & (first["x"][bed, 0] < fl.xc)]
+    bed_line = bed_line[np.argsort(first["x"][bed_line, 0])]
+    times = []
+    bed_gid, st_gid, line_gid = first["gid"][bed], first["gid"][st_idx], first["gid"][bed_line]
+    for f in files:
+        s = read_snapshot(f)
+        # particles enter, leave and change ranks, so a snapshot's order is its own: walls by their ids
+        b, st_s, bl = (by_gid(s["gid"], g) for g in (bed_gid, st_gid, line_gid))
+        eta = upstream_level(s, fl)
+        times.append(s["t"])
+        g = interpolate(s, fl, gpts)
+        series.append(g[:, [0, 2]])
+        cp_st.append((s["p"][st_s] - fl.rho0 * fl.g * (eta - s["x"][st_s, 2])) / fl.dynamic)
+        cp_bed.append((s["p"][bl] - fl.rho0 * fl.g * eta) / fl.dynamic)
+        tau_sum = tau_sum + bed_shear(s, fl, b)
+        hs_u.append(interpolate(s, fl, hs_pts, 0.05)[:, 0])
+        face_w.append(interpolate(s, fl, face_pts, 0.05)[:, 2])
+        wake_u.append(interpolate(s, fl, wake_pts)[:, 0])
+    n = len(files)
+    tau = tau_sum / n
+    xb = first["x"][bed]
+    r = np.hypot(xb[:, 0] - fl.xc, xb[:, 1] - fl.yc)
+    far = (xb[:, 0] > fl.x_in + 4 * fl.h) & (xb[:, 0] < fl.xc - fl.R - 1.0 * fl.D) \
+        & (np.abs(xb[:, 1] - fl.yc) < 0.5 * fl.D + 2 * fl.dx)
+    tau_inf = float(np.mean(tau[far])) if np.any(far) else math.nan
+    amp = tau / tau_inf
+    ring = r < fl.R + fl.D
+    k = int(np.flatnonzero(ring)[np.nanargmax(amp[ring])])
+    angle = math.degrees(math.atan2(abs(xb[k, 1] - fl.yc), -(xb[k, 0] - fl.xc)))
+    cp_st_mean = np.nanmean(np.array(cp_st), axis=0)
+    z_st = first["x"][st_idx, 2]
+    upper = (z_st >= 0.5 * fl.depth) & (z_st <= fl.depth - fl.dx + 1e-9)
+    hs_mean = np.nanmean(np.array(hs_u), axis=0)
+    hs_x = _first_downstream_sign_change(near, hs_mean)
+    g_mean = np.nanmean(np.array(series), axis=0)
+    summary = {
+        "t_from": float(times[0]), "t_to": float(times[-1]), "snapshots": n, "U": fl.U, "u_star": fl.u_star,
+        "D": fl.D, "depth": fl.depth, "dx": fl.dx,
+        "cp_stagnation_upper_max": float(np.nanmax(cp_st_mean[upper])) if np.any(upper) else math.nan,
+        "cp_stagnation_upper_mean": float(np.nanmean(cp_st_mean[upper])) if np.any(upper) else math.nan,
+        "downflow_min_w_over_U": float(np.nanmin(np.nanmean(np.array(face_w), axis=0)) / fl.U),
+        "horseshoe_separation_x": hs_x,
+        "horseshoe_distance_over_D": (fl.xc - fl.R - hs_x) / fl.D if math.isfinite(hs_x) else math.nan,
+        "near_bed_min_u_upstream_over_U": float(np.nanmin(hs_mean) / fl.U),
+        "wake_min_u_over_U": float(np.nanmin(np.nanmean(np.array(wake_u), axis=0)) / fl.U),
+        "tau_inf_Pa": tau_inf, "tau_inf_log_law_Pa": fl.rho0 * fl.u_star**2,
+        "max_shear_amplification": float(amp[k]), "max_shear_angle_deg": angle,
+        "max_shear_r_over_D": float(r[k] / fl.D),
+    }
+    out = run / "post"
+    out.mkdir(exist_ok=True)
+    _csv(out / "gauges.csv", ["x", "z", "u_mean", "w_mean"],
+         np.column_stack([gpts[:, 0], gpts[:, 2], g_mean[:, 0], g_mean[:, 1]]))
+    _csv(out / "cp_stagnation.csv", ["z", "cp"], np.column_stack([z_st, cp_st_mean]))
+    if bed_line.size:
+        _csv(out / "cp_bed.csv", ["x", "cp"], np.column_stack([first["x"][bed_line, 0],
+                                                               np.nanmean(np.array(cp_bed), axis=0)]))
+    _csv(out / "bed_shear.csv", ["x", "y", "tau_Pa", "amplification"],
+         np.column_stack([xb[:, 0], xb[:, 1], tau, amp]))
+    _csv(out / "horseshoe.csv", ["x", "u_near_bed"], np.column_stack([near, hs_mean]))
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    _plots(out, fl, gx, gz, g_mean, z_st, cp_st_mean, first, bed_line, cp_bed, xb, amp, files[-1])
+    return summary
+
+
+def _csv(path: Path, cols, data) -> None:
+    np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt="%.6g")
+
+
+def _plots(out, fl, gx, gz, g_mean, z_st, cp_st, first, bed_line, cp_bed, xb, amp, last) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axs = plt.subplots(1, 2, figsize=(12, 4))
+    for a, z in enumerate(gz):
+        sl = slice(a * gx.size, (a + 1) * gx.size)
+        axs[0].plot((gx - fl.xc) / fl.D, g_mean[sl, 0] / fl.U, "o-", label=f"z = {z * 100:g} cm")
+        axs[1].plot((gx - fl.xc) / fl.D, g_mean[sl, 1] / fl.U, "o-", label=f"z = {z * 100:g} cm")
+    for ax, name in zip(axs, ("u / U", "w / U"), strict=True):
+        ax.axvspan(-0.5, 0.5, color="0.85")
+        ax.set_xlabel("x / D (from the cylinder axis)")
+        ax.set_ylabel(name)
+        ax.legend(fontsize=7)
+    fig.suptitle("time-averaged centreline gauges")
+    fig.tight_layout()
+    fig.savefig(out / "gauges.png", dpi=110)
+    plt.close(fig)
+
+    fig, axs = plt.subplots(1, 2, figsize=(11, 4))
+    axs[0].plot(cp_st, z_st / fl.depth, "o-")
+    axs[0].set_xlabel("C_p")
+    axs[0].set_ylabel("z / h")
+    axs[0].set_title("upstream stagnation line")
+    if bed_line.size:
+        axs[1].plot((first["x"][bed_line, 0] - fl.xc) / fl.D, np.nanmean(np.array(cp_bed), axis=0), "o-")
+    axs[1].set_xlabel("x / D")
+    axs[1].set_ylabel("C_p")
+    axs[1].set_title("bed, upstream centreline")
+    fig.tight_layout()
+    fig.savefig(out / "cp.png", dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 6))
+    near = np.hypot(xb[:, 0] - fl.xc, xb[:, 1] - fl.yc) < fl.R + 1.5 * fl.D
+    sc = ax.scatter((xb[near, 0] - fl.xc) / fl.D, (xb[near, 1] - fl.yc) / fl.D, c=amp[near], s=40,
+                    cmap="viridis", marker="s")
+    ax.add_patch(plt.Circle((0, 0), 0.5, color="0.5"))
+    ax.set_aspect("equal")
+    ax.set_xlabel("x / D")
+    ax.set_ylabel("y / D")
+    fig.colorbar(sc, label="tau_b / tau_inf")
+    ax.set_title("bed shear stress amplification (time-averaged)")
+    fig.tight_layout()
+    fig.savefig(out / "bed_shear.png", dpi=110)
+    plt.close(fig)
+    _slices(out, fl, read_snapshot(last), plt)
+
+
+def _slices(out, fl, snap, plt) -> None:
+    """Vorticity and streamlines at mid-depth and next to the bed (the paper's Figs. 6-7)."""
+    x0, x1 = max(fl.x_in, fl.xc - 2 * fl.D), min(fl.x_out, fl.xc + 4 * fl.D)
+    xs = np.arange(x0, x1, 0.5 * fl.dx)
+    ys = np.arange(0.5 * fl.dx, fl.width - 0.5 * fl.dx, 0.5 * fl.dx)
+    X, Y = np.meshgrid(xs, ys)
+    heights = (0.25, fl.dx) if fl.depth > 0.3 else (0.5 * fl.depth, fl.dx)
+    fig, axs = plt.subplots(1, len(heights), figsize=(7 * len(heights), 5))
+    for ax, z in zip(np.atleast_1d(axs), heights, strict=True):
+        pts = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, z)])
+        uv = interpolate(snap, fl, pts)
+        U = uv[:, 0].reshape(X.shape)
+        V = uv[:, 1].reshape(X.shape)
+        vort = np.gradient(V, xs, axis=1) - np.gradient(U, ys, axis=0)
+        im = ax.pcolormesh(X, Y, vort, cmap="RdBu_r", shading="auto", vmin=-2 * fl.U / fl.D * 5,
+                           vmax=2 * fl.U / fl.D * 5)
+        ax.streamplot(xs, ys, np.nan_to_num(U), np.nan_to_num(V), density=1.2, color="k", linewidth=0.5)
+        ax.add_patch(plt.Circle((fl.xc, fl.yc), fl.R, color="0.5"))
+        ax.set_aspect("equal")
+        ax.set_title(f"z = {z:.3g} m, t = {snap['t']:.2f} s")
+        fig.colorbar(im, ax=ax, label="vorticity (1/s)")
+    fig.tight_layout()
+    fig.savefig(out / "slices.png", dpi=110)
+    plt.close(fig)
+
+
+# -- the flume without a cylinder -----------------------------------------------------------------------
+def channel_report(run: Path, fl: Flume, t_from: float) -> dict:
+    """Mean velocity of the middle third, the free-surface level along the flume and the particle
+    budget, per snapshot (``channel_row``)."""
+    data = np.array([channel_row(read_snapshot(f), fl) for f in snapshots(run, 0.0)])
+    out = run / "post"
+    out.mkdir(exist_ok=True)
+    _csv(out / "channel.csv", ["t", "u_mean_mid", "level_in", "level_mid", "level_out", "fluid"], data)
+    summary = channel_summary(data, fl, t_from)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return summary
+
+
+def channel_row(snap, fl: Flume) -> list[float]:
+    """t, the mean u of the middle third (over whole cross-sections: on particles of equal volume it is
+    the flux over the wetted area), the surface level of each third, the fluid particle count."""
+    x = snap["x"]
+    third = (fl.x_out - fl.x_in) / 3
+    mid = (snap["kind"] == kinds.FLUID) & (x[:, 0] >= fl.x_in + third) & (x[:, 0] < fl.x_out - third)
+    levels = [surface_level(snap, fl, fl.x_in + a * third, fl.x_in + (a + 1) * third) for a in range(3)]
+    return [snap["t"], float(np.mean(snap["u"][mid, 0])), *levels,
+            int(np.count_nonzero(kinds.mask(snap["kind"], kinds.MOVING)))]
+
+
+def channel_summary(data: np.ndarray, fl: Flume, t_from: float) -> dict:
+    d = data[data[:, 0] >= t_from - 1e-12]
+    return {
+        "t_from": float(d[0, 0]), "t_to": float(d[-1, 0]), "U_target": fl.U, "depth": fl.depth, "dx": fl.dx,
+        "u_mean": float(np.mean(d[:, 1])), "u_mean_error": float(np.mean(d[:, 1]) / fl.U - 1.0),
+        "level_min": float(np.nanmin(d[:, 2:5])), "level_max": float(np.nanmax(d[:, 2:5])),
+        # unsteadiness: the largest rise and fall over time of any third's level (a steady slope along
+        # the flume is not)
+        "level_range_over_dx": float(np.nanmax(np.nanmax(d[:, 2:5], axis=0) - np.nanmin(d[:, 2:5], axis=0))
+                                     / fl.dx),
+        "fluid_min": int(d[:, 5].min()), "fluid_max": int(d[:, 5].max()),
+    }
+
+
+def report(run, t_from: float | None = None) -> dict:
+    """``pisph post RUN``: the cylinder report, the channel report for a flume without a cylinder, or the
+    precursor's profile table for a periodic open channel. ``t_from``: start of the time averages
+    (default: the second half of the run)."""
+    run = Path(run)
+    case = load_case(run / "case.toml")
+    if t_from is None:
+        t_from = 0.5 * case.time.t_end
+    if case.geometry.type == "open_channel":
+        from .precursor import precursor_report
+
+        return precursor_report(run, case, t_from)
+    if case.geometry.type != "flume":
+        raise ValueError(f"{run}: pisph post reports on flume and open_channel runs; this one is geometry "
+                         f"type {case.geometry.type!r}")
+    fl = flume(case)
+    summary = cylinder_report(run, fl, t_from) if fl.cylinder else channel_report(run, fl, t_from)
+    summary["flume"] = asdict(fl)
+    return summary

@@ -1,0 +1,136 @@
+"""Issue 4: the flume's inlet and outlet (2D and 3D, no cylinder) and the coarse cylinder case.
+
+The inlet/outlet runs check what a user of an open-channel model relies on: the inflow passes at its
+prescribed mean velocity, the free surface stays level, the particle count neither leaks nor piles up,
+and the particle budget closes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from pisph import kinds
+from pisph.post.flume import channel_row, channel_summary, flume
+
+from .runs import CASES, ROOT, simulation
+
+pytestmark = pytest.mark.slow
+
+
+def snapshot(st) -> dict:
+    n = st.n_owned
+    return {"x": st.x[:n], "u": st.u[:n], "p": st.p[:n], "rho": st.rho[:n], "kind": st.kind[:n], "t": st.t}
+
+
+def run_channel(name, tmp_path, *overrides):
+    sim = simulation(name, tmp_path, *overrides)
+    st, case = sim.state, sim.case
+    fl = flume(case)
+    rows, every = [channel_row(snapshot(st), fl)], 0.25
+    while st.t < case.time.t_end - 1e-9:
+        sim.stepper.step(st)
+        if st.t >= rows[-1][0] + every - 1e-9:
+            rows.append(channel_row(snapshot(st), fl))
+    return sim, fl, np.array(rows)
+
+
+@pytest.mark.parametrize("name", ["flume_2d", "flume_3d"])
+def test_inlet_outlet_channel(name, tmp_path):
+    sim, fl, rows = run_channel(name, tmp_path)
+    st, case = sim.state, sim.case
+    s = channel_summary(rows, fl, 0.5 * case.time.t_end)
+    # the inflow passes at its mean: 3 % (the issue's tolerance) of the depth mean of the profile
+    assert abs(s["u_mean_error"]) < 0.03, s
+    # the free surface stays level: every third of the flume, at every sample of the last half
+    assert s["level_range_over_dx"] < 0.5, s
+    # no leak and no pile-up: the stored water stays within one cross-section layer of particles
+    layer = round(fl.depth / fl.dx) * (fl.lanes if fl.dim == 3 else 1)  # particles in one cross-section
+    assert s["fluid_max"] - s["fluid_min"] <= layer, (s, layer)
+    # the budget closes exactly (no particle appears or vanishes outside the buffers) ...
+    n = int(np.count_nonzero(kinds.mask(st.kind[: st.n_owned], kinds.MOVING)))
+    ex = st.extra
+    assert n == ex["stored0"] + ex["inflow"] - ex["outflow"] - ex["backflow"]
+    # ... and the inflow count is the prescribed flux, to within one layer (the buffer's refilling
+    # neither skips nor doubles a column)
+    expected = sim.stepper.openbc.profile.mean * st.t / fl.dx * layer
+    assert abs(ex["inflow"] - expected) <= layer, (ex["inflow"], expected, layer)
+
+
+@pytest.fixture(scope="module")
+def cylinder(tmp_path_factory):
+    """The coarse Roulund case on 2 ranks (about 15 minutes here), then `pisph post`: its summary."""
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    run = tmp_path_factory.mktemp("cylinder") / "run"
+    pisph = [sys.executable, "-m", "pisph.cli"]
+    subprocess.run(["mpirun", "-n", "2", *pisph, "run", str(CASES / "roulund2005_coarse.toml"), "--quiet",
+                    "--set", f"output.dir={str(run)!r}"], check=True, cwd=ROOT, env=env, timeout=3600)
+    subprocess.run([*pisph, "post", str(run)], check=True, cwd=ROOT, env=env, timeout=600,
+                   stdout=subprocess.DEVNULL)
+    return run, json.loads((run / "post" / "summary.json").read_text())
+
+
+@pytest.mark.long
+def test_cylinder_downflow_and_wake(cylinder):
+    """Downflow on the upstream face near the bed, reversed flow in the wake (time means, t >= 4 s)."""
+    _, s = cylinder
+    assert s["downflow_min_w_over_U"] < -0.05, s
+    assert s["wake_min_u_over_U"] < 0.0, s
+
+
+@pytest.mark.long
+def test_cylinder_stagnation_pressure(cylinder):
+    """C_p ~ 1 on the upstream stagnation line in the upper half of the depth (Roulund et al. 2005, Fig. 5
+    of the paper). The bound is wide because C_p reads the level next to the inlet: 1 mm of it is 0.18."""
+    _, s = cylinder
+    assert 0.7 < s["cp_stagnation_upper_mean"] < 1.4, s
+
+
+@pytest.mark.long
+def test_cylinder_bed_shear_amplification(cylinder):
+    """The largest bed shear amplification lies beside the pile, 30-90 degrees from the upstream
+    stagnation line, between 3 and 15 times the undisturbed value (the paper's Fig. 21)."""
+    run, s = cylinder
+    assert 30.0 <= s["max_shear_angle_deg"] <= 90.0, s
+    assert 3.0 <= s["max_shear_amplification"] <= 15.0, s
+    for png in ("gauges.png", "cp.png", "bed_shear.png", "slices.png"):
+        assert (run / "post" / png).stat().st_size > 0
+
+
+@pytest.mark.long
+@pytest.mark.xfail(strict=True, reason="at dx = 0.05 m (0.09 D) the near-bed flow in front of the pile slows "
+                   "to ~0 but does not reverse: the horseshoe vortex is below the resolution")
+def test_cylinder_horseshoe_vortex(cylinder):
+    _, s = cylinder
+    assert s["near_bed_min_u_upstream_over_U"] < 0.0, s
+
+
+@pytest.mark.parametrize("damping, survives", [(0.1, True), (0.0, False)])
+def test_surface_oscillation_is_damped(damping, survives, tmp_path):
+    """A resting 0.2 m open channel at nu = 1e-6 with one surface particle pushed down 0.3 dx and given
+    w = 0.03 m/s: with the free-surface damping every particle is back below 0.01 m/s within 3 s; without
+    it the oscillation grows until the run stops (particles thrown out of the water, ~2.2 s)."""
+    from pisph.diagnostics import SimulationError
+
+    sim = simulation("open_channel_2d", tmp_path, "physics.nu=1e-6", "physics.body_force=[0.0, 0.0]",
+                     "geometry.length=1.0", "geometry.water_depth=0.2", "discretisation.dx=0.02",
+                     "scheme.shifting='none'", f"scheme.surface_damping={damping}", quick=False)
+    st = sim.state
+    top = np.flatnonzero((st.kind == kinds.FLUID) & (st.x[:, 1] > 0.195))
+    i = top[10]
+    st.x[i, 1] -= 0.006
+    st.u[i, 1] = 0.03
+    try:
+        while st.t < 3.0:
+            sim.stepper.step(st)
+    except SimulationError:
+        assert not survives
+        return
+    fl = np.flatnonzero(st.kind[: st.n_owned] == kinds.FLUID)
+    speed = np.linalg.norm(st.u[fl], axis=1).max()
+    assert survives and speed < 0.01, speed
