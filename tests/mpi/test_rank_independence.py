@@ -21,6 +21,10 @@ from .conftest import MPI_COMM
 CASES = {
     "hydrostatic_2d": ("hydrostatic_2d", []),
     "dam_break_2d": ("dam_break_2d", []),
+    # particles enter and leave: inlet columns turn fluid and are refilled, fluid turns outlet and is
+    # deleted, with new global ids that must not depend on the split (t_end 0.3 s: 100 steps, three
+    # inlet columns of the top layers cross x = 0)
+    "flume_2d": ("flume_2d", []),
     # a 3D vortex, periodic on all three axes; no shifting: with shifting the Taylor-Green lattice is
     # chaotic (a 1e-14 change grows to 1e-3 in 15 steps in serial too), which no rank split can match
     "periodic_3d": ("taylor_green_2d", ["case.dim=3", "physics.gravity=[0.0, 0.0, 0.0]",
@@ -36,7 +40,7 @@ def run(name, extra, tmp, parallel):
                      overrides=[f"output.dir={tmp + '/' + tag!r}", "solver.rtol=1e-12", "solver.atol=1e-14",
                                 *extra])
     sim = Simulation(case, overwrite=True, quiet=True, write_output=False, parallel=parallel)
-    for _ in range(STEPS):
+    for _ in range(STEPS * (2 if name == "flume_2d" else 1)):
         sim.stepper.step(sim.state)
     return sim
 
