@@ -332,6 +332,19 @@ def _fields_check(c: Mapping[str, Any]) -> str | None:
     return None if "x" in c["output.fields"] else 'fields must include "x"'
 
 
+#: geometry types with a bed at z = 0 under a water depth (the mixing length, the bed's wall function)
+BED_GEOMETRIES = ("open_channel", "flume")
+
+
+def _bed_geometry(c: Mapping[str, Any], key: str, value: str) -> str | None:
+    if key == "physics.bed_friction" and c[key] == value and c["physics.turbulence"] == "laminar":
+        return "log_law with physics.turbulence = 'sps' or 'mixing_length' (the wall carries the eddy stress)"
+    if c[key] != value or c["geometry.type"] in BED_GEOMETRIES:
+        return None
+    return (f"{value} only with geometry.type = " + " or ".join(f"'{t}'" for t in BED_GEOMETRIES)
+            + f" (geometry.type = '{c['geometry.type']}')")
+
+
 def _inflow_check(c: Mapping[str, Any]) -> str | None:
     kind, mean, u_star = c["geometry.inflow_profile"], c["geometry.mean_velocity"], c["geometry.u_star"]
     if kind == "table":
@@ -396,7 +409,8 @@ GEOMETRY_TYPES: dict[str, SectionSpec] = {
             KeySpec("side_walls", "bool", "3D: walls at y = 0 and y = width (else periodic in y)",
                     default=True),
             KeySpec("bed_roughness", "float", "Nikuradse roughness k_s of the bed for initial_velocity = "
-                    "log_law, m (z0 = k_s/30); unset: hydraulically smooth, z0 = nu/(9 u*)",
+                    "log_law and physics.bed_friction = log_law, m (z0 = k_s/30); unset: hydraulically "
+                    "smooth, z0 = nu/(9 u*)",
                     default=None, range=_GT0),
             KeySpec("initial_velocity", "str", "water at t = 0: at rest, or on the log law of "
                     "u* = sqrt(g_x H) (g_x = physics.body_force; the spin-up from rest takes ~U/g_x, "
@@ -423,8 +437,9 @@ GEOMETRY_TYPES: dict[str, SectionSpec] = {
                     "unless u_star is given)", default=None, range=_GT0),
             KeySpec("u_star", "float", "friction velocity of the log profile, m/s", default=None,
                     range=_GT0),
-            KeySpec("bed_roughness", "float", "Nikuradse roughness k_s of a rough bed, m (z0 = k_s/30); "
-                    "unset: hydraulically smooth, z0 = nu/(9 u*)", default=None, range=_GT0),
+            KeySpec("bed_roughness", "float", "Nikuradse roughness k_s of a rough bed, m (z0 = k_s/30), for "
+                    "the inflow's log law and physics.bed_friction = log_law; unset: hydraulically smooth, "
+                    "z0 = nu/(9 u*)", default=None, range=_GT0),
             KeySpec("profile_table", "str", "CSV file z,u (header line; path relative to the case file) for "
                     "inflow_profile = table", default=None),
             KeySpec("initial_velocity", "str", "water at t = 0: the inflow profile everywhere, or at rest "
@@ -486,10 +501,22 @@ SCHEMA: dict[str, SectionSpec] = {
             KeySpec("nu", "float", "kinematic viscosity, m^2/s", default=1.0e-6, range=_GT0),
             KeySpec("gravity", "vector", "gravity acceleration, m/s^2", default=_dim_vector(-9.81)),
             KeySpec("body_force", "vector", "extra body acceleration, m/s^2", default=_dim_vector(0.0)),
-            KeySpec("turbulence", "str", "turbulence model", default="laminar", choices=("laminar", "sps")),
+            KeySpec("turbulence", "str", "turbulence model: laminar, the paper's SPS/Smagorinsky model "
+                    "(nu_t = (Cs dx)^2 |S|), or Prandtl's mixing length over a bed at z = 0, l = kappa z "
+                    "sqrt(1 - z/H) (the periodic precursor's log law)", default="laminar",
+                    choices=("laminar", "sps", "mixing_length")),
+            KeySpec("bed_friction", "str", "the bed's friction (wall particles at z = 0): no_slip (u = 0), "
+                    "or a log-law wall function, tau_b = rho (kappa u_t / ln(z/z0))^2 with z0 = k_s/30 "
+                    "(geometry.bed_roughness) or nu/(9 u*)", default="no_slip",
+                    choices=("no_slip", "log_law")),
             KeySpec("smagorinsky_cs", "float", "Smagorinsky constant of the SPS model", default=0.15,
                     range=Range(0.0, 0.5, lo_strict=True)),
-        )),
+        ), (Constraint("turbulence", "mixing_length needs a bed at z = 0 under water_depth",
+                       lambda c: _bed_geometry(c, "physics.turbulence", "mixing_length"),
+                       verb="is not allowed"),
+            Constraint("bed_friction", "log_law needs a bed at z = 0 and an eddy viscosity",
+                       lambda c: _bed_geometry(c, "physics.bed_friction", "log_law"),
+                       verb="is not allowed"))),
         SectionSpec("scheme", "ISPH scheme options", (
             KeySpec("ppe_source", "str", "source term of the pressure Poisson equation", default="hs_ecs",
                     choices=("density_invariant", "divergence_free", "hs", "hs_ecs")),
@@ -661,6 +688,7 @@ class Physics:
     gravity: tuple[float, ...]
     body_force: tuple[float, ...]
     turbulence: str
+    bed_friction: str
     smagorinsky_cs: float
 
 

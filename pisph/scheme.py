@@ -54,7 +54,8 @@ class ISPHStep:
         self.eta2 = case.scheme.eta2_factor * self.h**2
         self.g = np.asarray(case.physics.gravity, float)
         self.accel = self.g + np.asarray(case.physics.body_force, float)
-        self.sps = case.physics.turbulence == "sps"
+        self.sps = case.physics.turbulence != "laminar"  # an eddy viscosity: SPS or the mixing length
+        self.wall_function = case.physics.bed_friction == "log_law"
         self.correct = case.scheme.kernel_correction
         self.consistent = case.scheme.laplacian == "consistent"
         self.hydrostatic_neumann = case.scheme.dummy_pressure == "hydrostatic"
@@ -185,15 +186,17 @@ class ISPHStep:
         st.rho[rows] = rho_n[rows]  # viscous and SPS terms at r^n read V_j = M_j / rho^n_j (SPEC 2.2)
         dom.refresh(st, ("rho",))
         acc = np.zeros((st.n, self.dim))
+        u_visc = self._bed_slip(st) if self.wall_function else st.u
         if self.sps:
             grad = np.zeros((st.n, self.dim, self.dim))
-            operators.velocity_gradient(st.x, st.u, st.mass, st.rho, mv, mv_off, nl.indices, self.h,
+            operators.velocity_gradient(st.x, u_visc, st.mass, st.rho, mv, mv_off, nl.indices, self.h,
                                         self.dwfac, grad)
             self.nu_t = np.zeros(st.n)
-            cs_dx2 = (case.physics.smagorinsky_cs * self.dx) ** 2
-            viscosity.sps_stress(grad, st.rho, mv, cs_dx2, self.tau, self.nu_t)
+            viscosity.sps_stress(grad, st.rho, mv, self._length2(st), self.tau, self.nu_t)
             dom.refresh_array(self.tau, n)
-        operators.viscous_sps_accel(st.x, st.u, st.mass, st.rho, self.tau, mv, mv_off, nl.indices, self.h,
+            if self.wall_function:
+                self._bed_stress(st)
+        operators.viscous_sps_accel(st.x, u_visc, st.mass, st.rho, self.tau, mv, mv_off, nl.indices, self.h,
                                     self.dwfac, case.physics.nu, self._surface_viscosity(st, rho_n),
                                     self.eta2, self.sps, acc)
         x_n = st.x[mv].copy()
@@ -204,6 +207,41 @@ class ISPHStep:
             self.openbc.advance(st, dt)
         dom.refresh(st, ("x", "u"))
         return Work(rho_n, sig_n, eps_n, None, None, None, None, x_n, u_n, st.x[mv].copy(), dt)
+
+    def _length2(self, st) -> np.ndarray:
+        """l^2 of the eddy viscosity nu_t = l^2 |S|: (Cs dx)^2 (SPS) or the mixing length over the bed."""
+        if self.case.physics.turbulence == "mixing_length":
+            depth = self.dx * round(self.case.geometry.params["water_depth"] / self.dx)
+            return viscosity.mixing_length2(st.x[:, -1], depth)
+        return np.full(st.n, (self.case.physics.smagorinsky_cs * self.dx) ** 2)
+
+    def _bed_slip(self, st) -> np.ndarray:
+        """The velocities the viscous sums read with the log-law wall function: the bed's wall particles
+        (and their dummies) move at the slip velocity of ``walls.log_law_bed``, and carry its stress."""
+        n, nl, dom, case = st.n_owned, self.nl, self.domain, self.case
+        u_visc = st.u.copy()
+        self.tau[:] = 0.0
+        off = nl.offsets[self.n_moving: self.n_moving + self.solid.size + 1]  # the solid rows' lists
+        ks = case.geometry.params.get("bed_roughness") or 0.0
+        walls.log_law_bed(st.x, st.u, st.mass, st.rho, st.kind, st.normal, self.solid, off, nl.indices,
+                          self.h, self.wfac, case.physics.nu, ks, case.physics.rho0, viscosity.KAPPA, u_visc,
+                          self.tau)
+        dom.refresh_array(u_visc, n)
+        d, p = self.dummies, self.parent[self.dummies]
+        u_visc[d] = u_visc[p]
+        dom.refresh_array(u_visc, n)
+        return u_visc
+
+    def _bed_stress(self, st) -> None:
+        """The bed's stress once the water's is known (``walls.balance_bed_stress``), dummies as parents."""
+        n, nl, dom = st.n_owned, self.nl, self.domain
+        off = nl.offsets[self.n_moving: self.n_moving + self.solid.size + 1]
+        walls.balance_bed_stress(st.x, st.mass, st.rho, st.kind, st.normal, self.tau, self.solid, off,
+                                 nl.indices, self.h, self.wfac)
+        dom.refresh_array(self.tau, n)
+        d = self.dummies
+        self.tau[d] = self.tau[self.parent[d]]
+        dom.refresh_array(self.tau, n)
 
     def _surface_viscosity(self, st, rho_n) -> np.ndarray:
         """Free-surface damping: nu_s = alpha h sqrt(|g| h) on the surface particles, fading with the

@@ -4,6 +4,8 @@ wall particle's normal (numba)."""
 import numpy as np
 from numba import njit, prange
 
+from ..kernel import w
+
 #: the closest a fluid particle may come to a wall particle along its normal, in dx: a wall particle sits
 #: on the boundary and the fluid's own particles start half a spacing off it
 MIN_GAP = 0.5
@@ -55,3 +57,92 @@ def keep_out(x, u, normal, kind, rows, offsets, indices, dx, moved):
             x[i, d] += shift[d]
             s += shift[d] * shift[d]
         moved[i] = np.sqrt(s)
+
+
+@njit(inline="always", cache=True)
+def _fluid_weight(x, mass, rho, kind, i, j, h_inv, wfac, r2max):
+    """V_j W_ij of a water neighbour j of wall particle i (0 for other kinds and beyond the support)."""
+    if kind[j] > 1:  # FLUID, TURBID only
+        return 0.0
+    r2 = 0.0
+    for d in range(x.shape[1]):
+        t = x[i, d] - x[j, d]
+        r2 += t * t
+    if r2 >= r2max:
+        return 0.0
+    return w(np.sqrt(r2), h_inv, wfac) * mass[j] / rho[j]
+
+
+@njit(parallel=True, cache=True)
+def log_law_bed(x, u, mass, rho, kind, normal, rows, offsets, indices, h, wfac, nu, ks, rho0, kappa, u_wall,
+                tau_wall):
+    """Log-law wall function on the bed (wall particles with an upward normal): the water's tangential
+    velocity u_t at the wall particle (Shepard) at its mean height z_p gives u* = kappa |u_t| / ln(z_p/z0),
+    z0 = k_s/30 or nu/(9 u*) (SPEC 9.4's wall function). The wall then moves, for the viscous and velocity-
+    gradient sums only, at u_t - (u*/kappa) t: one spacing above it the SPH gradient reads the log law's
+    du/dz = u*/(kappa z), not |u_t|/z; and it carries the stress tau_xz = rho0 u*^2 t, so that the stress
+    divergence of the first water layer sees the bed's friction rather than a jump to zero."""
+    dim = x.shape[1]
+    h_inv = 1.0 / h
+    r2max = 4.0 * h * h
+    for a in prange(rows.size):
+        i = rows[a]
+        if (kind[i] != 2 and kind[i] != 4) or normal[i, dim - 1] < 0.99:
+            continue
+        s = 0.0
+        zs = 0.0
+        ut = np.zeros(dim - 1)
+        for k in range(offsets[a], offsets[a + 1]):
+            j = indices[k]
+            wv = _fluid_weight(x, mass, rho, kind, i, j, h_inv, wfac, r2max)
+            s += wv
+            zs += wv * (x[j, dim - 1] - x[i, dim - 1])
+            for d in range(dim - 1):
+                ut[d] += wv * u[j, d]
+        if s <= 0.0:
+            continue
+        zp = zs / s
+        speed = 0.0
+        for d in range(dim - 1):
+            ut[d] /= s
+            speed += ut[d] * ut[d]
+        speed = np.sqrt(speed)
+        if speed <= 0.0 or zp <= 0.0:
+            continue
+        u_star = kappa * speed / 10.0
+        for _ in range(30):
+            z0 = ks / 30.0 if ks > 0.0 else nu / (9.0 * u_star)
+            u_star = kappa * speed / np.log(max(zp / z0, 1.0 + 1e-9))
+        for d in range(dim - 1):
+            tdir = ut[d] / speed
+            u_wall[i, d] = ut[d] - u_star / kappa * tdir
+            tau_wall[i, d, dim - 1] = rho0 * u_star * u_star * tdir
+            tau_wall[i, dim - 1, d] = rho0 * u_star * u_star * tdir
+
+
+@njit(parallel=True, cache=True)
+def balance_bed_stress(x, mass, rho, kind, normal, tau, rows, offsets, indices, h, wfac):
+    """The stress divergence of the water next to a wall reads the pair mean (tau_wall + tau_i)/2, so a
+    wall that is to exert tau_b carries 2 tau_b - tau_1, tau_1 the water's stress at it (Shepard): the
+    bed then takes out of the flow exactly rho u*^2 per unit area (``log_law_bed`` put tau_b in ``tau``)."""
+    dim = x.shape[1]
+    h_inv = 1.0 / h
+    r2max = 4.0 * h * h
+    for a in prange(rows.size):
+        i = rows[a]
+        if (kind[i] != 2 and kind[i] != 4) or normal[i, dim - 1] < 0.99:
+            continue
+        s = 0.0
+        t1 = np.zeros(dim - 1)
+        for k in range(offsets[a], offsets[a + 1]):
+            j = indices[k]
+            wv = _fluid_weight(x, mass, rho, kind, i, j, h_inv, wfac, r2max)
+            s += wv
+            for d in range(dim - 1):
+                t1[d] += wv * tau[j, d, dim - 1]
+        if s <= 0.0:
+            continue
+        for d in range(dim - 1):
+            v = 2.0 * tau[i, d, dim - 1] - t1[d] / s
+            tau[i, d, dim - 1] = v
+            tau[i, dim - 1, d] = v

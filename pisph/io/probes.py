@@ -94,6 +94,9 @@ class ProbeWriter:
         self.dim = dim
         self.path = Path(run_dir) / PROBES_CSV
         self.header = header(len(self.points), dim)
+        self.open(resume_step)
+
+    def open(self, resume_step: int | None) -> None:
         if self.path.exists():
             self.keep_existing(resume_step)
         else:
@@ -155,11 +158,7 @@ class BalanceWriter(ProbeWriter):
         self.points = np.zeros((0, 1))
         self.path = Path(run_dir) / BALANCE_CSV
         self.header = ",".join(("t", "step", *BALANCE_COLUMNS))
-        if self.path.exists():
-            self.keep_existing(resume_step)
-        else:
-            self.path.write_text(self.preamble(), encoding="utf-8")
-        self.file = open(self.path, "a", encoding="utf-8")
+        self.open(resume_step)
 
     def preamble(self) -> str:
         return self.header + "\n"

@@ -9,15 +9,7 @@ import numpy as np
 from numba import njit, prange
 
 from .. import kinds
-
-
-@njit(cache=True)
-def _cubic(q):
-    if q < 1.0:
-        return 1.0 - 1.5 * q * q + 0.75 * q * q * q
-    if q < 2.0:
-        return 0.25 * (2.0 - q) ** 3
-    return 0.0
+from ..io.probes import cubic_f as _cubic
 
 
 @njit(cache=True)

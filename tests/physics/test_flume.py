@@ -134,3 +134,36 @@ def test_surface_oscillation_is_damped(damping, survives, tmp_path):
     fl = np.flatnonzero(st.kind[: st.n_owned] == kinds.FLUID)
     speed = np.linalg.norm(st.u[fl], axis=1).max()
     assert survives and speed < 0.01, speed
+
+
+def test_periodic_precursor_follows_the_log_law(tmp_path):
+    """The periodic channel driven by g_x = u*^2 / H (Roulund's u* and depth), mixing length and log-law
+    wall function, started on the log law: over 10 s the bed carries the body force (the depth mean drifts
+    by under 10 % of g_x t), the depth mean stays within 10 % of the log law's and the wall function's
+    bed shear within 10 % of rho g_x H; `pisph post` writes the profile as a table a flume can read."""
+    from pisph.case import load_case
+    from pisph.post.flume import report
+    from pisph.runner import Simulation
+
+    case = load_case(CASES / "open_channel_log_2d.toml", quick=True,
+                     overrides=[f"output.dir={str(tmp_path / 'pre')!r}"])
+    sim = Simulation(case, overwrite=True, quiet=True)
+    st = sim.state
+    fl = np.flatnonzero(st.kind[: st.n_owned] == kinds.FLUID)
+    u0 = st.u[fl, 0].mean()
+    sim.run()
+    gx = case.physics.body_force[0]
+    drift = (st.u[fl, 0].mean() - u0) / (gx * st.t)
+    assert abs(drift) < 0.1, drift
+    s = report(sim.run_dir, 5.0)
+    assert abs(s["u_mean_over_log_law"] - 1) < 0.1, s
+    assert abs(s["bed_shear_wall_function_Pa"] / s["bed_shear_body_force_Pa"] - 1) < 0.1, s
+    table = tmp_path / "inflow.csv"
+    table.write_text((sim.run_dir / "post" / "profile.csv").read_text())
+    flume_case = load_case(CASES / "flume_2d.toml", overrides=[
+        "geometry.inflow_profile='table'", f"geometry.profile_table={str(table)!r}",
+        "geometry.water_depth=0.54", "discretisation.dx=0.054", f"output.dir={str(tmp_path / 'flume')!r}"])
+    from pisph.boundaries.openbc import inflow_profile
+
+    prof = inflow_profile(flume_case)
+    assert prof.mean == pytest.approx(np.mean(st.u[fl, 0]), rel=0.02)

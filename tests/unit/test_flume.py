@@ -179,3 +179,22 @@ def test_last_steps_never_leave_a_sliver(dt, remaining, expect):
     from pisph.runner import last_steps
 
     assert last_steps(dt, remaining) == pytest.approx(expect)
+
+
+@pytest.mark.parametrize("physics, fragment", [
+    ({"turbulence": "mixing_length"}, "mixing_length only with geometry.type = 'open_channel' or 'flume'"),
+    ({"bed_friction": "log_law", "turbulence": "sps"}, "log_law only with geometry.type"),
+])
+def test_bed_models_need_a_bed(physics, fragment):
+    with pytest.raises(CaseError, match=fragment):
+        case_from_dict({"case": {"name": "t", "dim": 2}, "geometry": {"type": "tank", "length": 1.0,
+                                                                      "water_depth": 0.5},
+                        "discretisation": {"dx": 0.05}, "physics": physics, "time": {"t_end": 1.0}})
+
+
+def test_wall_function_needs_an_eddy_viscosity():
+    with pytest.raises(CaseError, match="physics.bed_friction.*eddy stress"):
+        case_from_dict({"case": {"name": "t", "dim": 2},
+                        "geometry": {"type": "open_channel", "length": 0.5, "water_depth": 0.2},
+                        "discretisation": {"dx": 0.05}, "physics": {"bed_friction": "log_law"},
+                        "time": {"t_end": 1.0}})

@@ -9,7 +9,7 @@ def stress(grad, rho=1000.0, cs_dx2=9.0e-6):
     n = grad.shape[0]
     tau = np.zeros_like(grad)
     nut = np.zeros(n)
-    viscosity.sps_stress(grad, np.full(n, rho), np.arange(n), cs_dx2, tau, nut)
+    viscosity.sps_stress(grad, np.full(n, rho), np.arange(n), np.full(n, cs_dx2), tau, nut)
     return tau, nut
 
 
@@ -35,3 +35,13 @@ def test_rotation_carries_no_stress_and_stress_is_traceless():
     assert np.all(nut > 0)
     assert np.allclose(tau, np.transpose(tau, (0, 2, 1)))
     assert np.allclose(np.trace(tau, axis1=1, axis2=2), 0.0, atol=1e-12)
+
+
+def test_mixing_length_gives_the_log_law_under_the_channel_stress():
+    """l = kappa z sqrt(1 - z/H): the stress rho l^2 (du/dz)^2 of the log law du/dz = u*/(kappa z) is the
+    open-channel stress rho u*^2 (1 - z/H) at every height."""
+    H, u_star = 0.54, 0.013
+    z = np.linspace(0.01, 0.53, 27)
+    l2 = viscosity.mixing_length2(z, H)
+    log_law_gradient = u_star / (viscosity.KAPPA * z)
+    np.testing.assert_allclose(l2 * log_law_gradient**2, u_star**2 * (1 - z / H), rtol=1e-12)
