@@ -274,6 +274,7 @@ class Simulation:
         ps_total = dom.allreduce(ps_local)
         if self.write_output and not stopped_by:
             self.checkpoint()
-        log.info("finished: %d steps in %.2f s (%.3g Mparticle-steps/s)", steps, wall,
-                 ps_total / max(wall, 1e-300) / 1e6)
+        log.info("finished: %d steps in %.2f s (%.3g Mparticle-steps/s); the wall guard put back %d "
+                 "particle(s)", steps, wall, ps_total / max(wall, 1e-300) / 1e6,
+                 dom.allreduce(self.stepper.kept_out))
         return RunResult(self.run_dir, st, steps, wall, dict(self.stepper.timings), ps_total, stopped_by)

@@ -72,6 +72,7 @@ class ISPHStep:
 
             self.openbc = OpenBoundaries(case, domain)
         self.nl = None
+        self.kept_out = 0  # particle-steps the no-penetration guard acted on (this rank)
         self.unmigrated = False
         self.nu_t = None
         self.timings: dict[str, float] = {}
@@ -397,7 +398,7 @@ class ISPHStep:
             st.x[mv] = wk.x_n + dt * st.u[mv]
         moved = np.zeros(st.n)
         walls.keep_out(st.x, st.u, st.normal, st.kind, mv, mv_off, nl.indices, self.dx, moved)
-        self.kept_out = int(np.count_nonzero(moved[mv] > 0))
+        self.kept_out += int(np.count_nonzero(moved[mv] > 0))  # a run that needs it often is under-resolved
         if self.shift:
             self.domain.refresh(st, ("x", "u"))
             shifting.shift(self, st, fs)
@@ -423,8 +424,11 @@ class ISPHStep:
             raise SimulationError(f"time step {st.dt:.3e} s fell below dt_min = {case.time.dt_min:.3e} s at "
                                   f"step {st.step}, t = {st.t:.6g} s (max |u| = {umax:.3g} m/s, "
                                   f"max |a| = {amax:.3g} m/s^2): the run is unstable")
-        if self.openbc is not None and self.openbc.exchange(st):
-            self.rebuild(st)  # particles entered, left or changed kind: new rows and neighbour lists
+        if self.openbc is not None:
+            skin_used = self.domain.allreduce(neighbours.max_displacement(self.nl, st.x), "max") \
+                > 0.5 * SKIN * self.dx
+            if self.openbc.exchange(st, force=skin_used) or skin_used:
+                self.rebuild(st)  # particles entered, left or changed kind: new rows and neighbour lists
         info = StepInfo()
         info.umax = umax
         return info

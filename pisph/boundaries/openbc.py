@@ -20,6 +20,9 @@ from .. import kinds
 from ..case import CaseError
 
 KAPPA = 0.4  # von Karman constant, the paper's value
+#: how far past its line (inlet end, outlet start, outlet end) a particle may go before its change of kind
+#: forces a rebuild of its own, in dx; within it the change waits for the skin's rebuild
+LAG = 0.5
 
 
 @dataclass(frozen=True)
@@ -182,16 +185,28 @@ class OpenBoundaries:
         fs[idx] = True
         fix[idx] = self.rho0 * self.g * np.maximum(lay.depth - st.x[idx, -1], 0.0)
 
-    def exchange(self, st) -> bool:
+    def exchange(self, st, force: bool = False) -> bool:
         """Inlet -> fluid (+ a new inlet particle L_b upstream), fluid -> outlet, delete past the outlet
-        buffer. True (on every rank) when any particle changed kind, appeared or vanished."""
+        buffer. True (on every rank) when any particle changed kind, appeared or vanished.
+
+        Every change means new rows and neighbour lists, so it waits for the next rebuild (``force``, the
+        neighbours' skin used up) unless a particle is more than LAG dx past its line: buffer and fluid
+        particles do just as well a fraction of a spacing beyond it, and the rebuilds, with their new
+        preconditioners, stay the skin's."""
         lay, n = self.layout, st.n_owned
         k, x = st.kind[:n], st.x[:n, 0]
-        entered = np.flatnonzero((k == kinds.INLET) & (x >= lay.x_in))
+        inlet, outlet = k == kinds.INLET, k == kinds.OUTLET
         moving = kinds.mask(k, kinds.MOVING)
+        lag = LAG * self.dx
+        due = bool(np.any(inlet & (x >= lay.x_in + lag)) or np.any(moving & (x >= lay.x_out + lag))
+                   or np.any(outlet & (x >= lay.x_out + lay.thickness + lag)))
+        entered = np.flatnonzero(inlet & (x >= lay.x_in))
         left = np.flatnonzero(moving & (x >= lay.x_out))
         back = moving & (x < lay.x_in - 0.5 * self.dx)
-        gone = ((k == kinds.OUTLET) & (x >= lay.x_out + lay.thickness)) | back
+        gone = (outlet & (x >= lay.x_out + lay.thickness)) | back
+        due = due or bool(np.any(back))
+        if not self.domain.allreduce(int(due or force), "max"):
+            return False
         # new ids in the order of the entering particles' global ids: the same on any rank count
         events = self.domain.allgather((st.gid[entered], left.size, int(np.count_nonzero(back)),
                                         int(np.count_nonzero(gone))))

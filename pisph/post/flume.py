@@ -231,6 +231,11 @@ def cylinder_report(run: Path, fl: Flume, t_from: float) -> dict:
     }
     out = run / "post"
     out.mkdir(exist_ok=True)
+    # the time series: one row per snapshot, u and w of each gauge (named by x and z, cm)
+    names = [f"{c}_x{x * 100:.0f}_z{z * 100:g}" for x, z in zip(gpts[:, 0], gpts[:, 2], strict=True)
+             for c in ("u", "w")]
+    _csv(out / "gauges_series.csv", ["t", *names],
+         np.column_stack([np.array(times), np.array(series).reshape(len(times), -1)]))
     _csv(out / "gauges.csv", ["x", "z", "u_mean", "w_mean"],
          np.column_stack([gpts[:, 0], gpts[:, 2], g_mean[:, 0], g_mean[:, 1]]))
     _csv(out / "cp_stagnation.csv", ["z", "cp"], np.column_stack([z_st, cp_st_mean]))

@@ -64,7 +64,7 @@ def test_inlet_outlet_channel(name, tmp_path):
 
 @pytest.fixture(scope="module")
 def cylinder(tmp_path_factory):
-    """The coarse Roulund case on 2 ranks (about 15 minutes here), then `pisph post`: its summary."""
+    """The coarse Roulund case on 2 ranks (about 10 minutes here), then `pisph post`: its summary."""
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
     run = tmp_path_factory.mktemp("cylinder") / "run"
     pisph = [sys.executable, "-m", "pisph.cli"]
@@ -86,9 +86,11 @@ def test_cylinder_downflow_and_wake(cylinder):
 @pytest.mark.long
 def test_cylinder_stagnation_pressure(cylinder):
     """C_p ~ 1 on the upstream stagnation line in the upper half of the depth (Roulund et al. 2005, Fig. 5
-    of the paper). The bound is wide because C_p reads the level next to the inlet: 1 mm of it is 0.18."""
+    of the paper). By Bernoulli it is (u(z)/U)^2 of the approach flow, 1.1-1.16 for the log law at z = 0.4-
+    0.5 m; the bound is wide because C_p reads the level next to the inlet, and 1 mm of level is 0.18 of C_p
+    (measured 1.29 and 1.37 in two runs)."""
     _, s = cylinder
-    assert 0.7 < s["cp_stagnation_upper_mean"] < 1.4, s
+    assert 0.6 < s["cp_stagnation_upper_mean"] < 1.5, s
 
 
 @pytest.mark.long

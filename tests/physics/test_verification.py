@@ -84,9 +84,10 @@ def test_dam_break_front_matches_mps(koshizuka):
 
 def test_dam_break_front_experiment(koshizuka):
     """The experiment: within 12 % up to T = 1.6 and 15 % up to T = 2.5, a regression guard, not the
-    issue's target (10 % up to T = 2.5), which is a known gap: measured 9.7 % / 13.2 % at the quick
-    resolution and 10.5 % / 14.6 % at dx = 0.03 m. The front runs ahead of the experiment for T > 1.9,
-    as Koshizuka & Oka's own MPS run does (the test above: we stay within 7.5 % of it)."""
+    issue's target (10 % up to T = 2.5), which is a known gap: measured 9.6 % / 11.5 % at the quick
+    resolution (9.7 % / 13.2 % before the free-surface damping and the no-penetration guard). The front
+    runs ahead of the experiment for T > 1.9, as Koshizuka & Oka's own MPS run does (the test above: we
+    stay within 7.5 % of it)."""
     T, Z = koshizuka
     ref = read_curve("koshizuka_oka_1996_exp.csv")
     _, rel = front_errors(T, Z, ref, 1.6)

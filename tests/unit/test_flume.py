@@ -130,7 +130,7 @@ def test_exchange_converts_spawns_and_deletes_with_unique_ids():
     end = outlet[st.x[outlet, 0] > lay.x_out + lay.thickness - 0.04]
     st.x[end, 0] += 0.04
     gids_before = set(st.gid.tolist())
-    assert ob.exchange(st)
+    assert ob.exchange(st, force=True)
     assert np.count_nonzero(st.kind == kinds.INLET) == n0[kinds.INLET]
     assert np.count_nonzero(st.kind == kinds.OUTLET) == n0[kinds.OUTLET]
     assert np.count_nonzero(st.kind == kinds.FLUID) == n0[kinds.FLUID] + front.size - last.size
@@ -141,7 +141,14 @@ def test_exchange_converts_spawns_and_deletes_with_unique_ids():
     assert np.all(st.kind[spawned] == kinds.INLET)
     assert np.allclose(np.sort(st.x[spawned, 0] + 1j * st.x[spawned, 1]), expect)  # L_b upstream, same z
     assert st.extra["inflow"] == front.size and st.extra["outflow"] == last.size
-    assert not ob.exchange(st)  # nothing more to do
+    assert not ob.exchange(st, force=True)  # nothing more to do
+    # a change of kind waits for the next rebuild while the particle is less than LAG dx past its line
+    inlet = np.flatnonzero(st.kind == kinds.INLET)
+    front = inlet[st.x[inlet, 0] > st.x[inlet, 0].max() - 1e-9]
+    st.x[front, 0] += 0.1 * 0.04 - st.x[front, 0]  # 0.1 dx past x = 0
+    n_inlet = np.count_nonzero(st.kind == kinds.INLET)
+    assert not ob.exchange(st) and np.count_nonzero(st.kind == kinds.INLET) == n_inlet
+    assert ob.exchange(st, force=True)
 
 
 def test_no_penetration_guard_pushes_out_and_stops_the_inflow():
