@@ -3,9 +3,10 @@
 The fluid fills ``0 <= x < x_out``. Inlet particles fill ``-L_b <= x < 0`` on the lattice and move with the
 prescribed profile u(z); one that crosses x = 0 becomes fluid and a new inlet particle takes its place at
 ``x - L_b`` (same y, z), so the buffer never empties. A fluid particle that crosses ``x_out`` becomes an
-outlet particle: it keeps its velocity (zero gradient) and is deleted at ``x_out + L_b``. Both buffers are
-Dirichlet rows of the PPE with the hydrostatic pressure of the target depth, rho0 |g| (H - z).
-Physics code only: new global ids come from one allgather per step through the domain interface.
+outlet particle: it keeps its streamwise velocity (zero gradient) and is deleted at ``x_out + L_b``. Both
+buffers are rows of the PPE: a band next to the water solves it with a zero source, the outer part holds
+the hydrostatic pressure of the target depth, rho0 |g| (H - z) (Dirichlet).
+Physics code only: new global ids come from one allgather per exchange through the domain interface.
 """
 
 from __future__ import annotations

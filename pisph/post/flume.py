@@ -173,9 +173,11 @@ def cylinder_report(run: Path, fl: Flume, t_from: float) -> dict:
     hs_pts = np.column_stack([near, np.full(near.size, fl.yc), np.full(near.size, fl.dx)])
     face = np.arange(1, max(2, int(round(0.3 * fl.depth / fl.dx))) + 1) * fl.dx
     face_pts = np.column_stack([np.full(face.size, fl.xc - fl.R - fl.dx), np.full(face.size, fl.yc), face])
-    wake_x = fl.xc + fl.R + np.arange(1, 13) * 0.5 * fl.dx * 2
-    wake_x = wake_x[wake_x < fl.x_out - 2 * fl.h]
-    wake_pts = np.column_stack([wake_x, np.full(wake_x.size, fl.yc), np.full(wake_x.size, 0.5 * fl.depth)])
+    # the near wake: the centreline plane behind the pile, from one spacing off it to 1.5 D, bed to mid-depth
+    wx = fl.xc + fl.R + fl.dx * np.arange(1, int(1.5 * fl.D / fl.dx) + 1)
+    wz = fl.dx * np.arange(1, max(2, int(0.5 * fl.depth / fl.dx)) + 1)
+    WX, WZ = np.meshgrid(wx[wx < fl.x_out - 2 * fl.h], wz)
+    wake_pts = np.column_stack([WX.ravel(), np.full(WX.size, fl.yc), WZ.ravel()])
     series, cp_st, cp_bed, tau_sum, hs_u, face_w, wake_u = [], [], [], 0.0, [], [], []
     first = read_snapshot(files[0])
     bed = bed_particles(first, fl)

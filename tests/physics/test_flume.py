@@ -77,7 +77,8 @@ def cylinder(tmp_path_factory):
 
 @pytest.mark.long
 def test_cylinder_downflow_and_wake(cylinder):
-    """Downflow on the upstream face near the bed, reversed flow in the wake (time means, t >= 4 s)."""
+    """Downflow on the upstream face near the bed, reversed flow in the near wake (time means over
+    t >= 4 s; the wake on the centreline plane up to 1.5 D behind the pile, bed to mid-depth)."""
     _, s = cylinder
     assert s["downflow_min_w_over_U"] < -0.05, s
     assert s["wake_min_u_over_U"] < 0.0, s
