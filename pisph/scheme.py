@@ -73,6 +73,7 @@ class ISPHStep:
             self.openbc = OpenBoundaries(case, domain)
         self.nl = None
         self.kept_out = 0  # particle-steps the no-penetration guard acted on (this rank)
+        self.skin_checked = False
         self.unmigrated = False
         self.nu_t = None
         self.timings: dict[str, float] = {}
@@ -145,8 +146,9 @@ class ISPHStep:
         t0 = time.perf_counter()
         if self.unmigrated and self.domain.size > 1:
             self.rebuild(st)  # particles that crossed into another rank's box last step move there now
-        else:
+        elif not self.skin_checked:  # the open boundaries' exchange checked it at the end of the last step
             self._maybe_rebuild(st)
+        self.skin_checked = False
         t0 = self._tic("neighbours", t0)
         wk = self._predict(st, dt)
         t0 = self._tic("forces", t0)
@@ -166,9 +168,12 @@ class ISPHStep:
         self._tic("correction", t0)
         return info
 
+    def _skin_used(self, st) -> bool:
+        """Has any particle (on any rank) moved half the Verlet skin since the lists were built?"""
+        return self.domain.allreduce(neighbours.max_displacement(self.nl, st.x), "max") > 0.5 * SKIN * self.dx
+
     def _maybe_rebuild(self, st, migrate: bool = True) -> bool:
-        moved = self.domain.allreduce(neighbours.max_displacement(self.nl, st.x), "max")
-        if moved > 0.5 * SKIN * self.dx:
+        if self._skin_used(st):
             self.rebuild(st, migrate)
             return True
         return False
@@ -425,10 +430,10 @@ class ISPHStep:
                                   f"step {st.step}, t = {st.t:.6g} s (max |u| = {umax:.3g} m/s, "
                                   f"max |a| = {amax:.3g} m/s^2): the run is unstable")
         if self.openbc is not None:
-            skin_used = self.domain.allreduce(neighbours.max_displacement(self.nl, st.x), "max") \
-                > 0.5 * SKIN * self.dx
+            skin_used = self._skin_used(st)
             if self.openbc.exchange(st, force=skin_used) or skin_used:
                 self.rebuild(st)  # particles entered, left or changed kind: new rows and neighbour lists
+            self.skin_checked = True  # the next step need not check again before it moves anything
         info = StepInfo()
         info.umax = umax
         return info
