@@ -15,7 +15,8 @@ setup:
 	@tools/setup.sh
 
 run: setup
-	$(MPIRUN) $(NP) $(VENV)/bin/pisph run cases/dam_break_2d.toml --overwrite
+	$(MPIRUN) $(NP) $(VENV)/bin/pisph run cases/cylinder_scour_demo.toml --overwrite
+	$(VENV)/bin/pisph post runs/cylinder_scour_demo
 
 lint: setup
 	$(VENV)/bin/ruff check .
@@ -27,7 +28,7 @@ HANG    := timeout --kill-after=10 900
 test: setup lint
 	$(PY) -m pytest -q tests
 	$(HANG) $(MPIRUN) 2 $(MPITEST)
-	$(HANG) $(MPIRUN) 3 $(MPITEST) -k "hydrostatic_2d or halo or restart"
+	$(HANG) $(MPIRUN) 3 $(MPITEST) -k "hydrostatic_2d or halo or restart or erosion"
 
 # the runs of many minutes left out of `make test` (the coarse cylinder case on 2 ranks, ~10 min here)
 test-slow: setup

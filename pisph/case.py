@@ -275,6 +275,7 @@ class SectionSpec:
     doc: str
     keys: tuple[KeySpec, ...]
     constraints: tuple[Constraint, ...] = ()
+    optional: bool = False  # an absent optional section is None in the Case, and its module is not built
 
     def key(self, name: str) -> KeySpec | None:
         for k in self.keys:
@@ -357,6 +358,17 @@ def _inflow_check(c: Mapping[str, Any]) -> str | None:
     return None
 
 
+def _sediment_check(c: Mapping[str, Any]) -> str | None:
+    if c["geometry.type"] != "flume" or c.get("geometry.erodible_radius") is None:
+        return (f"a [sediment] section only with geometry.type = 'flume' and geometry.erodible_radius set "
+                f"(geometry.type = '{c['geometry.type']}', erodible_radius = "
+                f"{_fmt(c.get('geometry.erodible_radius'))})")
+    if c["sediment.shields_fit"] != "none" and c["sediment.critical_stress"] is not None:
+        return "either critical_stress or shields_fit, not both"
+    return None
+
+
+SHIELDS_FIT_NAMES = ("none", "soulsby_whitehouse", "van_rijn", "guo", "brownlie", "cao")
 OUTPUT_FIELDS = ("x", "u", "p", "rho", "mass", "rho0", "normal", "kind", "gid", "parent_gid")
 GEOMETRY_TYPE_NAMES = ("tank", "dam_break", "channel", "open_channel", "flume", "periodic_box")
 _NAME_RE = r"[A-Za-z0-9_.-]+"
@@ -608,6 +620,52 @@ SCHEMA: dict[str, SectionSpec] = {
             KeySpec("checkpoint_every", "float", "physical time between checkpoints, s",
                     default=Derived("every", lambda c: c["output.every"]), range=_GT0),
         ), (Constraint("fields", 'fields must include "x"', _fields_check, verb="is not allowed"),)),
+        SectionSpec("sediment", "erodible bed (Wang et al. 2018 sec. 2.2, SPEC 9): bed particles within "
+                    "geometry.erodible_radius turn into turbidity water particles (TWP) where the bed shear "
+                    "stress exceeds the slope-corrected critical stress; absent: no sediment code runs", (
+            _len("bed_depth", "thickness of the erodible sediment under the bed surface z = 0; its lowest "
+                 "wall_layers - 1 layers are a fixed floor"),
+            _len("d50", "median grain size", default=8.0e-5),
+            KeySpec("grain_density", "float", "grain density rho_s, kg/m^3", default=2650.0,
+                    range=Range(1000.0, 20000.0, lo_strict=True)),
+            KeySpec("repose_angle", "float", "angle of repose phi, degrees", default=35.0,
+                    range=Range(1.0, 60.0)),
+            KeySpec("lift_drag_ratio", "float", "eta = F_L / F_D of Dey (2003)", default=0.85,
+                    range=Range(0.0, 1.0, hi_strict=True)),
+            KeySpec("critical_stress", "float", "critical bed shear stress of a horizontal bed, Pa; unset: "
+                    "0.18 Pa (the paper) unless shields_fit is given", default=None, range=_GT0),
+            KeySpec("shields_fit", "str", "take the critical stress from a Shields curve fit at "
+                    "water_temperature instead (SPEC 9.1)", default="none", choices=SHIELDS_FIT_NAMES),
+            KeySpec("water_temperature", "float", "water temperature for shields_fit, degrees C",
+                    default=20.0, range=Range(0.0, 40.0)),
+            KeySpec("slope_correction", "str", "critical stress on a sloping bed: Dey (2003) eq. (21) in "
+                    "SPEC 9.2's vector form (signed flow direction), eq. (22) (gamma = 0: flow taken "
+                    "straight downslope), or none", default="dey", choices=("dey", "dey_gamma0", "none")),
+            KeySpec("bed_shear", "str", "bed shear stress: eq. (23), tau = rho (kappa u_b)^2 with u_b the "
+                    "tangential near-bed velocity (the paper), or the log-law wall function "
+                    "tau = rho (kappa u_b / ln(z_p/z0))^2 (SPEC 9.4)", default="eq23",
+                    choices=("eq23", "log_law")),
+            KeySpec("concentration", "float", "C_b, the near-bed volume concentration of eq. (24)-(25)",
+                    default=0.30, range=Range(0.0, 1.0, lo_strict=True)),
+            _len("bed_layer_thickness", "delta_b, the bed-load layer thickness of eq. (24)-(25)",
+                 default=0.005),
+            KeySpec("twp_velocity", "str", "velocity of a new TWP: zero (a grain picked up starts from rest) "
+                    "or the near-bed water velocity at its place (SPEC 9.5), with which each new TWP shears "
+                    "the layer under it at once, and the bed erodes a layer every step",
+                    default="zero", choices=("zero", "interpolated")),
+            KeySpec("check_every", "int", "steps between erosion checks", default=1, range=Range(1, 10000)),
+            KeySpec("deposition", "bool", "let TWPs settle back onto the bed (not in the paper): a TWP "
+                    "within 1.5 D above an interface particle whose bed shear velocity sqrt(tau_b/rho) is "
+                    "under the grains' settling velocity (the suspension criterion) turns interface again",
+                    default=False),
+            KeySpec("settling_velocity", "float", "settling velocity w_s of the grains for deposition, m/s; "
+                    "unset: Ferguson & Church (2004) for d50 (5.1 mm/s for the paper's sand)", default=None,
+                    range=_GT0),
+            KeySpec("table1_experiment", "int", "the experiment of Wang et al. (2018) Table 1 this case "
+                    "stands for: pisph post puts the measured and the paper's ISPH scour depth beside the "
+                    "computed one", default=None, range=Range(1, 5)),
+        ), (Constraint("bed_depth", "geometry.type = 'flume' with erodible_radius; critical_stress or "
+                       "shields_fit", _sediment_check, verb="is not allowed"),), optional=True),
     )
 }
 
@@ -751,6 +809,27 @@ class OutputConfig:
 
 
 @dataclass(frozen=True)
+class SedimentConfig:
+    bed_depth: float
+    d50: float
+    grain_density: float
+    repose_angle: float
+    lift_drag_ratio: float
+    critical_stress: float | None
+    shields_fit: str
+    water_temperature: float
+    slope_correction: str
+    bed_shear: str
+    concentration: float
+    bed_layer_thickness: float
+    twp_velocity: str
+    check_every: int
+    deposition: bool
+    settling_velocity: float | None
+    table1_experiment: int | None
+
+
+@dataclass(frozen=True)
 class Case:
     """A validated case. ``path`` does not take part in ==/hash; ``raw`` is the merged, validated,
     default-filled data (FrozenMap of FrozenMaps; tuples for lists; unset keys left out)."""
@@ -768,6 +847,7 @@ class Case:
     decomposition: DecompositionConfig
     output: OutputConfig
     raw: Mapping[str, Any] = field(repr=False)
+    sediment: SedimentConfig | None = None
 
     @property
     def h(self) -> float:
@@ -777,7 +857,7 @@ class Case:
 
 _SECTION_CLASSES = {"discretisation": Discretisation, "physics": Physics, "scheme": Scheme,
                     "time": TimeConfig, "solver": SolverConfig, "decomposition": DecompositionConfig,
-                    "output": OutputConfig}
+                    "output": OutputConfig, "sediment": SedimentConfig}
 
 # ---------------------------------------------------------------------------------------------------------
 # Validation
@@ -1108,6 +1188,8 @@ def _build(data: Mapping[str, Any], source: str, path: Path, quick: bool, overri
     out: dict[str, dict[str, Any]] = {}
     for sname, spec in SCHEMA.items():
         tbl = merged.get(sname, {})
+        if spec.optional and sname not in merged:
+            continue
         if sname == "geometry":
             gspec = spec.keys[0]
             if "type" not in tbl:
@@ -1123,6 +1205,9 @@ def _build(data: Mapping[str, Any], source: str, path: Path, quick: bool, overri
     raw = FrozenMap({s: FrozenMap({k: x for k, x in t.items() if x is not None}) for s, t in out.items()})
     sections = {}
     for sname, cls in _SECTION_CLASSES.items():
+        if sname not in out:
+            sections[sname] = None
+            continue
         vals = dict(out[sname])
         if sname == "solver":
             vals["petsc"] = tuple(vals["petsc"].items())

@@ -160,6 +160,10 @@ def main(argv: list[str] | None = None) -> int:
               f"  particles.xdmf   open in ParaView (File > Open, choose 'Xdmf3ReaderS'), then Apply\n"
               f"  snapshots/*.h5   one HDF5 file per output time (h5py, h5dump)\n"
               f"  run.log          the run log; case.toml the resolved case; checkpoints/ for --restart")
+        if case.sediment is not None:
+            _say(f"  scour.csv        scour depth (max, front, rear, sides), eroded volume at each output\n"
+                 f"  bed/*.h5         the bed elevation map at each output\n"
+                 f"  pisph post {res.run_dir}   for the scour plots, the bed maps and the 3D bed (post/)")
     return 0
 
 

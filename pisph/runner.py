@@ -162,6 +162,15 @@ class Simulation:
         self.balance = None
         if self.stepper.openbc is not None and self.domain.rank == 0 and write_output:
             self.balance = BalanceWriter(self.run_dir, resume_step=st.step if restart is not None else None)
+        self.scour = self.scour_grid = None
+        if self.stepper.erosion is not None:
+            from .sediment import scour
+
+            self.scour_grid = scour.make_grid(st, case, self.domain)
+            log.info("%s", self.stepper.erosion.summary())
+            if self.domain.rank == 0 and write_output:
+                resume = st.step if restart is not None else None
+                self.scour = scour.ScourWriter(self.run_dir, resume_step=resume)
         self.next_output = float(st.extra.get("next_output", 0.0))
         self.next_checkpoint = float(st.extra.get("next_checkpoint", case.output.checkpoint_every))
 
@@ -186,6 +195,15 @@ class Simulation:
                      c["inflow"], c["outflow"], c["backflow"], gap)
             if self.balance is not None:
                 self.balance.write(st.t, st.step, counts)
+        if self.scour_grid is not None:
+            from .sediment.scour import measure
+
+            row, zb = measure(st, self.case, self.scour_grid, self.domain)
+            log.info("scour at t = %.4g s: max %.4g m (front %.4g, rear %.4g, sides %.4g / %.4g m), %d "
+                     "particles eroded, %d TWP", st.t, row["max_depth"], row["front"], row["rear"],
+                     row["left"], row["right"], row["eroded"], row["turbid"])
+            if self.scour is not None:
+                self.scour.write(st.t, st.step, row, self.scour_grid, zb)
         self.next_output += self.case.output.every
 
     def checkpoint(self, st=None) -> Path:

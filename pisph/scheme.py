@@ -71,6 +71,11 @@ class ISPHStep:
             from .boundaries.openbc import OpenBoundaries
 
             self.openbc = OpenBoundaries(case, domain)
+        self.erosion = None
+        if case.sediment is not None:  # a scene without sediment runs no erosion code
+            from .sediment.erosion import Erosion
+
+            self.erosion = Erosion(case, domain)
         self.nl = None
         self.kept_out = 0  # particle-steps the no-penetration guard acted on (this rank)
         self.skin_checked = False
@@ -92,7 +97,7 @@ class ISPHStep:
         # buffer particles are rows of the density and PPE sums, like walls whose velocity is prescribed
         self.buffers = np.flatnonzero(kinds.mask(k[:n], kinds.BUFFERS))
         rows = np.concatenate([self.moving, self.solid, self.buffers])
-        candidates = np.flatnonzero(k != kinds.DORMANT)
+        candidates = np.flatnonzero(~kinds.mask(k, kinds.ASLEEP))
         origin = self.domain.grid_origin(st.x[candidates])
         self.nl = neighbours.build(st.x, rows, candidates, self.radius, origin, st.gid)
         self.rows = rows
@@ -133,6 +138,8 @@ class ISPHStep:
         self.rebuild(st)
         if self.openbc is not None:  # after the first rebuild: every rank then holds only its share
             self.openbc.initialise(st)
+        if self.erosion is not None:
+            self.erosion.update_normals(st, self)
         if st.dt <= 0:
             st.dt = timestep.next_dt(self.case.time, self.dx, self.h, float(np.abs(st.u).max(initial=0)),
                                      self.case.physics.nu, float(np.linalg.norm(self.accel)), 0.0,
@@ -144,8 +151,10 @@ class ISPHStep:
         self.rebuilds = 0
         dt = st.dt
         t0 = time.perf_counter()
-        if self.unmigrated and self.domain.size > 1:
-            self.rebuild(st)  # particles that crossed into another rank's box last step move there now
+        if self.unmigrated:
+            # particles that crossed into another rank's box last step move there now; a serial run rebuilds
+            # too, so that the skin, and the open boundaries' exchanges it times, run on the same clock
+            self.rebuild(st)
         elif not self.skin_checked:  # the open boundaries' exchange checked it at the end of the last step
             self._maybe_rebuild(st)
         self.skin_checked = False
@@ -402,7 +411,8 @@ class ISPHStep:
         else:  # MPS-style, first order
             st.x[mv] = wk.x_n + dt * st.u[mv]
         moved = np.zeros(st.n)
-        walls.keep_out(st.x, st.u, st.normal, st.kind, mv, mv_off, nl.indices, self.dx, moved)
+        walls.keep_out(st.x, st.u, st.normal, st.kind, mv, mv_off, nl.indices, self.dx,
+                       self.erosion is not None, moved)
         self.kept_out += int(np.count_nonzero(moved[mv] > 0))  # a run that needs it often is under-resolved
         if self.shift:
             self.domain.refresh(st, ("x", "u"))
@@ -429,11 +439,16 @@ class ISPHStep:
             raise SimulationError(f"time step {st.dt:.3e} s fell below dt_min = {case.time.dt_min:.3e} s at "
                                   f"step {st.step}, t = {st.t:.6g} s (max |u| = {umax:.3g} m/s, "
                                   f"max |a| = {amax:.3g} m/s^2): the run is unstable")
+        eroded = self.erosion is not None and self.erosion.erode(st, self)
         if self.openbc is not None:
-            skin_used = self._skin_used(st)
+            skin_used = self._skin_used(st) or eroded
             if self.openbc.exchange(st, force=skin_used) or skin_used:
                 self.rebuild(st)  # particles entered, left or changed kind: new rows and neighbour lists
             self.skin_checked = True  # the next step need not check again before it moves anything
+        elif eroded:
+            self.rebuild(st)
+        if eroded:
+            self.erosion.update_normals(st, self)
         info = StepInfo()
         info.umax = umax
         return info

@@ -12,46 +12,55 @@ MIN_GAP = 0.5
 
 
 @njit(parallel=True, cache=True)
-def keep_out(x, u, normal, kind, rows, offsets, indices, dx, moved):
+def keep_out(x, u, normal, kind, rows, offsets, indices, dx, erodible, moved):
     """For each row i, every wall/bed neighbour j whose footprint (0.8 dx about j, across its
     normal n_j) covers i and with (x_i - x_j).n_j < MIN_GAP dx pushes i back out to MIN_GAP dx along n_j
     and removes the velocity into the wall. The pressure keeps the fluid out in a resolved flow; this
     only catches what it does not (a jet into the foot of a pile, a particle squeezed through a gap of the
     wall lattice), which otherwise is lost inside the dummy layers or leaves the domain. ``moved[i]`` is
-    the distance it was moved."""
+    the distance it was moved. With ``erodible`` the interface bed only stops motion into it, vertically (a
+    bed is a height field), and moves nothing: water in a scour pit sits level with the pit's rim, and
+    pushed out along the rim's MLS normals, or vertically where the rings round a pile meet the lattice at
+    under a spacing, it was lifted every step until it piled up at 1.5 rho0 against the pile within 70
+    steps."""
     dim = x.shape[1]
     gap = MIN_GAP * dx
     for a in prange(rows.size):
         i = rows[a]
         shift = np.zeros(dim)
+        up = np.zeros(dim)
+        up[dim - 1] = 1.0
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
             if kind[j] != 2 and kind[j] != 4:  # WALL, BED
                 continue
+            column = erodible and kind[j] == 4
+            nj = up if column else normal[j]
             nn = 0.0
             for d in range(dim):
-                nn += normal[j, d] * normal[j, d]
+                nn += nj[d] * nj[d]
             if nn < 0.25:
                 continue
             dn = 0.0
             for d in range(dim):
-                dn += (x[i, d] + shift[d] - x[j, d]) * normal[j, d]
+                dn += (x[i, d] + shift[d] - x[j, d]) * nj[d]
             if dn >= gap or dn < -2.0 * dx:
                 continue
             lat = 0.0
             for d in range(dim):
-                t = x[i, d] + shift[d] - x[j, d] - dn * normal[j, d]
+                t = x[i, d] + shift[d] - x[j, d] - dn * nj[d]
                 lat += t * t
             if lat > 0.64 * dx * dx:  # 0.8 dx: every point over a square lattice (0.71 dx) and its seams
                 continue
-            for d in range(dim):
-                shift[d] += (gap - dn) * normal[j, d]
+            if not column:
+                for d in range(dim):
+                    shift[d] += (gap - dn) * nj[d]
             un = 0.0
             for d in range(dim):
-                un += u[i, d] * normal[j, d]
+                un += u[i, d] * nj[d]
             if un < 0.0:
                 for d in range(dim):
-                    u[i, d] -= un * normal[j, d]
+                    u[i, d] -= un * nj[d]
         s = 0.0
         for d in range(dim):
             x[i, d] += shift[d]

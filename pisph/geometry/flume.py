@@ -55,7 +55,15 @@ def check(case) -> None:
         if R < 2 * dx:
             raise CaseError(f"{case.path}: key 'geometry.cylinder_diameter' = {2 * R:g} m is under 4 dx; "
                             f"allowed: cylinder_diameter >= {4 * dx:g} m at dx = {dx:g} m")
+    if case.sediment is not None and case.sediment.bed_depth < layers_depth(case):
+        raise CaseError(f"{case.path}: key 'sediment.bed_depth' = {case.sediment.bed_depth:g} m is thinner "
+                        f"than the bed's wall layers and one erodible layer; allowed: bed_depth >= "
+                        f"{layers_depth(case):g} m (wall_layers * dx)")
     inflow_profile(case)  # a table that does not cover the depth fails here
+
+
+def layers_depth(case) -> float:
+    return case.discretisation.wall_layers * case.discretisation.dx
 
 
 def cylinder_x(case) -> float:
@@ -68,13 +76,16 @@ def cylinder_y(case) -> float:
     return gp["cylinder_y"] if gp["cylinder_y"] is not None else 0.5 * gp["width"]
 
 
-def cylinder_walls(xc: float, yc: float, R: float, dx: float, layers: int, z_top: float) -> Walls:
+def cylinder_walls(xc: float, yc: float, R: float, dx: float, layers: int, z_top: float,
+                   buried: int = 0) -> Walls:
     """Rings of particles on the cylinder surface r = R (wall) and at R - m dx inside (dummies), one ring
     every dx in z from the bed's lowest dummy layer up to ``z_top``; each ring has round(2 pi r / dx)
     particles, one of the outer ring on the upstream stagnation line (theta = pi). A dummy's parent is
     the outer-ring particle at the nearest angle on its level, or at z = 0 below the bed, where the
-    outer ring is dummy too."""
-    levels = np.arange(-(layers - 1), int(round(z_top / dx)) + 1)
+    outer ring is dummy too. With ``buried`` > 0 (an erodible bed) the pile goes on ``buried`` levels
+    deeper, BURIED (asleep) until the scour comes near; every outer-ring particle then has its radial
+    normal, which it keeps when the scour uncovers it and it turns wall."""
+    levels = np.arange(-(layers - 1) - buried, int(round(z_top / dx)) + 1)
     radii = [R - m * dx for m in range(layers) if R - m * dx >= 0.25 * dx]
     sizes = [max(1, int(round(2 * math.pi * r / dx))) for r in radii]
     block = sum(sizes)  # particles per level; the outer ring comes first in each level's block
@@ -86,11 +97,13 @@ def cylinder_walls(xc: float, yc: float, R: float, dx: float, layers: int, z_top
             xs.append(np.column_stack([xc + r * np.cos(th), yc + r * np.sin(th), np.full(n, lev * dx)]))
             nrm = np.column_stack([np.cos(th), np.sin(th), np.zeros(n)])
             is_wall = m == 0 and lev >= 0
-            kind.append(np.full(n, kinds.WALL if is_wall else kinds.DUMMY, np.int8))
-            normal.append(nrm if is_wall else -nrm)  # a dummy's normal points at its parent
+            k = kinds.BURIED if lev < -(layers - 1) else (kinds.WALL if is_wall else kinds.DUMMY)
+            kind.append(np.full(n, k, np.int8))
+            # a dummy's normal points at its parent; under an erodible bed the outer ring's is radial
+            normal.append(nrm if is_wall or (m == 0 and buried > 0) else -nrm)
             j = np.mod(np.round((th - math.pi) / (2 * math.pi / n0)).astype(np.int64), n0)
             first = (max(lev, 0) - levels[0]) * block
-            parent.append(np.full(n, -1, np.int64) if is_wall else first + j)
+            parent.append(np.full(n, -1, np.int64) if is_wall or k == kinds.BURIED else first + j)
     return Walls(np.concatenate(xs), np.concatenate(kind), np.concatenate(normal), np.concatenate(parent))
 
 
@@ -152,10 +165,10 @@ def build(case):
         walls = _drop(walls, np.hypot(walls.x[:, 0] - xc, walls.x[:, 1] - yc) >= cut)
         bed = _rings(xc, yc, R + dx * np.arange(1, RINGS + 1), [0.0], dx)[:, :2]
         walls = _join(_join(walls, _bed_columns(bed, dx, layers)),
-                      cylinder_walls(xc, yc, R, dx, layers, wall_height(case)))
+                      cylinder_walls(xc, yc, R, dx, layers, wall_height(case), sediment_levels(case)))
         info.update(cylinder_x=xc, cylinder_y=yc, cylinder_diameter=2 * R)
     if gp["erodible_radius"] is not None:
-        _mark_erodible(walls, case, gp["erodible_radius"])
+        walls = _mark_erodible(walls, case, gp["erodible_radius"])
     u = np.zeros_like(water)
     if gp["initial_velocity"] == "profile":
         u[:, 0] = prof(water[:, -1])
@@ -220,9 +233,18 @@ def _bed_columns(xy: np.ndarray, dx: float, layers: int) -> Walls:
     return Walls(x, kind, normal, parent.astype(np.int64))
 
 
-def _mark_erodible(walls: Walls, case, radius: float) -> None:
+def sediment_levels(case) -> int:
+    """Layers of sediment under the bed's dummy layers (0 without a [sediment] section)."""
+    if case.sediment is None:
+        return 0
+    dx, layers = case.discretisation.dx, case.discretisation.wall_layers
+    return max(0, int(round(case.sediment.bed_depth / dx)) - (layers - 1))
+
+
+def _mark_erodible(walls: Walls, case, radius: float) -> Walls:
     """Bed wall particles within ``radius`` of the cylinder axis (2D: of x = cylinder_x) become BED, their
-    dummies BED_DUMMY: the region the sediment model may erode."""
+    dummies BED_DUMMY: the region the sediment model may erode. With a [sediment] section the columns go
+    on down to sediment.bed_depth in DORMANT particles, which cost nothing until the bed above erodes."""
     dim = case.dim
     xc = cylinder_x(case)
     on_bed = (walls.kind == kinds.WALL) & (np.abs(walls.x[:, -1]) < 1e-9) & (walls.normal[:, -1] > 0.99)
@@ -230,7 +252,21 @@ def _mark_erodible(walls: Walls, case, radius: float) -> None:
         r = np.hypot(walls.x[:, 0] - xc, walls.x[:, 1] - cylinder_y(case))
     else:
         r = np.abs(walls.x[:, 0] - xc)
-    bed = on_bed & (r < radius)
+    deep = sediment_levels(case)
+    dx, layers = case.discretisation.dx, case.discretisation.wall_layers
+    # a sediment bed runs on past the erodible radius by a margin that never erodes: the hole's sides are
+    # bed particles, and the relabelling finds them, where the flume's own bed has only two dummy layers
+    margin = layers * dx if deep else 0.0
+    bed = on_bed & (r < radius + margin)
     walls.kind[bed] = kinds.BED
     dummy = walls.parent >= 0
     walls.kind[dummy & bed[np.maximum(walls.parent, 0)]] = kinds.BED_DUMMY
+    if deep == 0:
+        return walls
+    top = walls.x[bed]
+    lev = np.repeat(np.arange(layers, layers + deep), top.shape[0])
+    x = np.tile(top, (deep, 1))
+    x[:, -1] = -dx * lev
+    n = x.shape[0]
+    dormant = Walls(x, np.full(n, kinds.DORMANT, np.int8), np.zeros((n, case.dim)), np.full(n, -1, np.int64))
+    return _join(walls, dormant)

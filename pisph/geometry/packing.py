@@ -22,7 +22,7 @@ def pack(st, dx: float, h: float, threshold: float, sweeps: int = SWEEPS) -> flo
     dim = st.dim
     wfac, dwfac = factors(dim, h)
     rows = np.flatnonzero(st.kind == kinds.FLUID)
-    cand = np.flatnonzero(st.kind != kinds.DORMANT)
+    cand = np.flatnonzero(~kinds.mask(st.kind, kinds.ASLEEP))
     x0 = st.x[rows].copy()
     ones = np.ones_like(st.x)
     rho_full = st.rho0 * lattice_sum(dim, h / dx)

@@ -386,6 +386,10 @@ def report(run, t_from: float | None = None) -> dict:
     if case.geometry.type != "flume":
         raise ValueError(f"{run}: pisph post reports on flume and open_channel runs; this one is geometry "
                          f"type {case.geometry.type!r}")
+    if case.sediment is not None:  # the bed moves: the fixed-bed measurements do not apply
+        from .scour import scour_report
+
+        return scour_report(run, case)
     fl = flume(case)
     summary = cylinder_report(run, fl, t_from) if fl.cylinder else channel_report(run, fl, t_from)
     summary["flume"] = asdict(fl)

@@ -25,6 +25,9 @@ CASES = {
     # deleted, with new global ids that must not depend on the split (t_end 0.3 s: 100 steps, three
     # inlet columns of the top layers cross x = 0)
     "flume_2d": ("flume_2d", []),
+    # an erodible bed: interface particles turn TWP (with the water's velocity, so that a layer goes
+    # every step and the relabelling crosses the rank boundary at each), the same ones on any rank count
+    "erosion_2d": ("erosion_channel_2d", ['sediment.twp_velocity="interpolated"']),
     # a 3D vortex, periodic on all three axes; no shifting: with shifting the Taylor-Green lattice is
     # chaotic (a 1e-14 change grows to 1e-3 in 15 steps in serial too), which no rank split can match
     "periodic_3d": ("taylor_green_2d", ["case.dim=3", "physics.gravity=[0.0, 0.0, 0.0]",
@@ -32,6 +35,7 @@ CASES = {
 }
 STEPS = 50
 FIELDS = ("x", "u", "p", "rho")
+EXACT = ("kind", "parent_gid")  # erosion and relabelling: the same particles, the same parents
 
 
 def run(name, extra, tmp, parallel):
@@ -47,7 +51,7 @@ def run(name, extra, tmp, parallel):
 
 def owned(sim) -> dict:
     st = sim.state
-    return {k: getattr(st, k)[: st.n_owned].copy() for k in ("gid", *FIELDS)}
+    return {k: getattr(st, k)[: st.n_owned].copy() for k in ("gid", *FIELDS, *EXACT)}
 
 
 def by_gid(parts: list[dict]) -> dict:
@@ -70,6 +74,11 @@ def test_same_result_on_any_rank_count(name, shared_tmp):
     assert min(counts) > 0, f"a rank owns no particle: {counts}"
     dist = by_gid(MPI_COMM.allgather(owned(par)))
     np.testing.assert_array_equal(dist["gid"], serial["gid"])  # every particle once, none lost
+    for k in EXACT:
+        np.testing.assert_array_equal(dist[k], serial[k], err_msg=k)
+    if name == "erosion_2d":
+        eroded = par.state.extra["eroded"]
+        assert eroded >= 60 and np.count_nonzero(dist["kind"] == 1) == eroded, eroded
     lengths = par.domain.hi - par.domain.lo
     for k in FIELDS:
         diff = dist[k] - serial[k]

@@ -117,7 +117,8 @@ def test_minimal_case_loads_with_defaults(tmp_path, gtype, dim):
     assert pickle.loads(pickle.dumps(c)) == c
     # raw: merged, validated, defaults filled, no unset keys
     assert c.raw["time"]["cfl"] == 0.2 and c.raw["output"]["dir"] == o.dir
-    assert set(c.raw) == set(SCHEMA)
+    assert set(c.raw) == {k for k, sec in SCHEMA.items() if not sec.optional}
+    assert c.sediment is None  # an optional section left out: no sediment model
     assert None not in [v for t in c.raw.values() for v in t.values()]
 
 
@@ -574,3 +575,31 @@ def test_docs_case_reference_is_current():
 
     doc = Path(__file__).resolve().parents[2] / "docs" / "case-reference.md"
     assert doc.read_text() == REFERENCE_HEADER + schema_markdown()
+
+
+def _sediment_case(tmp_path, **sed):
+    data = {"case": {"name": "s", "dim": 2},
+            "geometry": {"type": "flume", "length": 1.0, "water_depth": 0.2, "mean_velocity": 0.2,
+                         "cylinder_x": 0.5, "erodible_radius": 0.2},
+            "discretisation": {"dx": 0.02}, "time": {"t_end": 1.0}, "sediment": {"bed_depth": 0.1, **sed}}
+    return case_from_dict(data, source=str(tmp_path / "s.toml"))
+
+
+def test_sediment_section_defaults_and_errors(tmp_path):
+    """[sediment] fills the paper's values; the wrong geometry, both thresholds, or a bad choice each give
+    one message naming the key and what is allowed."""
+    s = _sediment_case(tmp_path).sediment
+    assert (s.d50, s.grain_density, s.repose_angle, s.lift_drag_ratio) == (8e-5, 2650.0, 35.0, 0.85)
+    assert (s.critical_stress, s.shields_fit) == (None, "none")
+    assert (s.slope_correction, s.bed_shear) == ("dey", "eq23")
+    assert (s.concentration, s.bed_layer_thickness, s.twp_velocity) == (0.30, 0.005, "zero")
+    with pytest.raises(CaseError, match=r"sediment\.bed_shear.*\"eq23\", \"log_law\""):
+        _sediment_case(tmp_path, bed_shear="wall")
+    with pytest.raises(CaseError, match="either critical_stress or shields_fit"):
+        _sediment_case(tmp_path, critical_stress=0.2, shields_fit="guo")
+    with pytest.raises(CaseError, match=r"sediment\.repose_angle"):
+        _sediment_case(tmp_path, repose_angle=75.0)
+    data = {"case": {"name": "s", "dim": 2}, "geometry": {"type": "tank", "length": 1.0, "water_depth": 0.5},
+            "discretisation": {"dx": 0.02}, "time": {"t_end": 1.0}, "sediment": {"bed_depth": 0.1}}
+    with pytest.raises(CaseError, match=r"sediment\.bed_depth.*geometry.type = 'flume'"):
+        case_from_dict(data, source="x.toml")

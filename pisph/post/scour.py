@@ -1,0 +1,140 @@
+"""The scour report of an erosion run (``pisph post RUN``): the scour depth against time at the front, rear
+and sides of the pile (the paper's Fig. 14), bed-elevation contour maps (Fig. 17) and a 3D view of the bed,
+the bed surface as a VTU mesh (meshio), and a summary beside the paper's Table 1."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..sediment.scour import BED_DIR, SCOUR_COLUMNS, SCOUR_CSV
+
+#: Wang et al. (2018) Table 1: flow depth h (m), friction velocity u* (m/s), measured and ISPH maximum
+#: scour depth (m)
+TABLE1 = {1: (0.3, 0.013, 0.191, 0.240), 2: (0.3, 0.016, 0.285, 0.299), 3: (0.3, 0.017, 0.360, 0.395),
+          4: (0.4, 0.016, 0.293, 0.341), 5: (0.5, 0.016, 0.304, 0.345)}
+
+
+def read_scour(run: Path) -> dict[str, np.ndarray]:
+    path = run / SCOUR_CSV
+    if not path.exists():
+        raise ValueError(f"{run}: no {SCOUR_CSV}: not an erosion run, or it wrote no output yet")
+    data = np.atleast_2d(np.loadtxt(path, delimiter=",", skiprows=1))
+    return dict(zip(("t", "step", *SCOUR_COLUMNS), data.T, strict=True))
+
+
+def read_bed(path: Path) -> tuple[list[np.ndarray], np.ndarray, float]:
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        axes = [f[a][:] for a in "xy" if a in f]
+        return axes, f["z_bed"][:], float(f.attrs["t"])
+
+
+def bed_maps(run: Path) -> list[Path]:
+    return sorted((run / BED_DIR).glob("bed_*.h5"))
+
+
+def bed_mesh(axes, z_bed, path: Path) -> None:
+    """The bed surface z = z_b(x, y) as quads over the cells that hold bed (meshio, VTU)."""
+    import meshio
+
+    x, y = axes
+    X, Y = np.meshgrid(x, y, indexing="ij")
+    pts = np.column_stack([X.ravel(), Y.ravel(), np.nan_to_num(z_bed).ravel()])
+    nx, ny = z_bed.shape
+    i, j = np.meshgrid(np.arange(nx - 1), np.arange(ny - 1), indexing="ij")
+    quads = np.stack([i * ny + j, (i + 1) * ny + j, (i + 1) * ny + j + 1, i * ny + j + 1], -1).reshape(-1, 4)
+    ok = np.all(np.isfinite(z_bed.ravel()[quads]), axis=1)
+    depth = -np.nan_to_num(z_bed).ravel()
+    meshio.write(path, meshio.Mesh(pts, [("quad", quads[ok])], point_data={"scour_depth": depth}))
+
+
+def scour_report(run: Path, case) -> dict:
+    s = read_scour(run)
+    maps = bed_maps(run)
+    out = run / "post"
+    out.mkdir(exist_ok=True)
+    d_max = float(s["max_depth"][-1])
+    reached = np.flatnonzero(s["max_depth"] >= 0.9 * d_max) if d_max > 0 else np.zeros(0, int)
+    summary = {
+        "t_end": float(s["t"][-1]), "max_scour_m": d_max,
+        "front_m": float(s["front"][-1]), "rear_m": float(s["rear"][-1]),
+        "left_m": float(s["left"][-1]), "right_m": float(s["right"][-1]),
+        "time_to_90pct_s": float(s["t"][reached[0]]) if reached.size else math.nan,
+        "eroded_particles": int(s["eroded"][-1]), "eroded_volume_m3": float(s["eroded_volume"][-1]),
+        "bed_map_volume_m3": float(s["map_volume"][-1]), "turbid": int(s["turbid"][-1]),
+    }
+    # the deepest of the upstream and downstream halves round the pile (from the last bed map)
+    if maps and case.dim == 3:
+        axes, zb, _ = read_bed(maps[-1])
+        from ..geometry.flume import cylinder_x
+
+        X = np.meshgrid(*axes, indexing="ij")[0]
+        depth = -zb
+        summary["max_scour_upstream_m"] = float(np.nanmax(np.where(X < cylinder_x(case), depth, np.nan)))
+        summary["max_scour_downstream_m"] = float(np.nanmax(np.where(X > cylinder_x(case), depth, np.nan)))
+        bed_mesh(axes, zb, out / "bed_surface.vtu")
+    exp = case.sediment.table1_experiment
+    if exp is not None:
+        h, u_star, measured, isph = TABLE1[exp]
+        summary["table1"] = {"experiment": exp, "h_m": h, "u_star": u_star, "measured_m": measured,
+                             "paper_isph_m": isph, "pisph_m": d_max,
+                             "pisph_vs_measured": d_max / measured - 1.0}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    _plots(out, s, maps, case, summary)
+    return summary
+
+
+def _plots(out: Path, s, maps, case, summary) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for c in ("max_depth", "front", "rear", "left", "right"):
+        if np.any(np.isfinite(s[c])):
+            ax.plot(s["t"], s[c], label=c.replace("_depth", ""))
+    if "table1" in summary:
+        ax.axhline(summary["table1"]["measured_m"], color="k", ls="--", lw=0.8, label="measured (Table 1)")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("scour depth (m)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "scour_depth.png", dpi=110)
+    plt.close(fig)
+    if not maps or case.dim != 3:
+        return
+    pick = [maps[int(round(f * (len(maps) - 1)))] for f in (0.25, 0.5, 0.75, 1.0)]
+    fig, axs = plt.subplots(1, 4, figsize=(13, 3.4), sharey=True)
+    gp = case.geometry.params
+    from ..geometry.flume import cylinder_x, cylinder_y
+
+    for ax, p in zip(axs, pick, strict=True):
+        axes, zb, t = read_bed(p)
+        levels = np.linspace(0, max(summary["max_scour_m"], 1e-3), 11)
+        cs = ax.contourf(axes[0], axes[1], -zb.T, levels=levels, cmap="viridis_r")
+        ax.add_patch(plt.Circle((cylinder_x(case), cylinder_y(case)), 0.5 * (gp["cylinder_diameter"] or 0),
+                                color="w", ec="k"))
+        ax.set_aspect("equal")
+        ax.set_title(f"t = {t:.2f} s", fontsize=9)
+        ax.set_xlabel("x (m)")
+    axs[0].set_ylabel("y (m)")
+    fig.colorbar(cs, ax=axs, label="scour depth (m)", shrink=0.8)
+    fig.savefig(out / "bed_map.png", dpi=110)
+    plt.close(fig)
+    axes, zb, t = read_bed(maps[-1])
+    X, Y = np.meshgrid(*axes, indexing="ij")
+    fig = plt.figure(figsize=(6, 4.5))
+    ax = fig.add_subplot(projection="3d")
+    ax.plot_surface(X, Y, np.where(np.isfinite(zb), zb, np.nan), cmap="viridis", linewidth=0)
+    ax.set_title(f"bed at t = {t:.2f} s")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    fig.savefig(out / "bed_3d.png", dpi=110)
+    plt.close(fig)

@@ -1,0 +1,265 @@
+"""Numba kernels on the bed particles: MLS normals (SPEC 9.3), the near-bed water velocity and the bed
+shear stress (Wang et al. 2018 eq. (23), SPEC 9.4), the erosion criterion (eq. (21)/(22), SPEC 9.5) and
+the searches the relabelling of the bed's layers needs. Rows and CSR lists as everywhere: ``rows[a]``'s
+neighbours are ``indices[offsets[a]:offsets[a+1]]``."""
+
+import numpy as np
+from numba import njit, prange
+
+from ..kernel import w
+from .threshold import dey_ratio
+
+BED = 4  # kinds.BED (numba sees literals)
+
+
+@njit(cache=True)
+def _plane_normal(x, i, js, ws, dim):
+    """Weighted least-squares plane z = c0 + c.(x - x_i) through the points ``js`` (weights ``ws``), its
+    upward unit normal; (0, .., 1) when the fit is ill-posed (too few points, cond(A) > 1e6)."""
+    m = dim
+    a = np.zeros((m, m))
+    b = np.zeros(m)
+    for k in range(js.size):
+        j = js[k]
+        row = np.empty(m)
+        row[0] = 1.0
+        for d in range(dim - 1):
+            row[d + 1] = x[j, d] - x[i, d]
+        for p in range(m):
+            b[p] += ws[k] * row[p] * x[j, dim - 1]
+            for q in range(m):
+                a[p, q] += ws[k] * row[p] * row[q]
+    n = np.zeros(dim)
+    n[dim - 1] = 1.0
+    if js.size < dim + 1 or np.linalg.cond(a) > 1e6:
+        return n
+    c = np.linalg.solve(a, b)
+    s = 1.0
+    for d in range(dim - 1):
+        s += c[d + 1] * c[d + 1]
+    s = np.sqrt(s)
+    for d in range(dim - 1):
+        n[d] = -c[d + 1] / s
+    n[dim - 1] = 1.0 / s
+    return n
+
+
+@njit(parallel=True, cache=True)
+def mls_normals(x, kind, rows, offsets, indices, h, wfac, normal):
+    """Unit normal of every interface bed row: the plane fitted by weighted least squares (W(r, h)) to its
+    interface neighbours within 2h, itself included (SPEC 9.3)."""
+    dim = x.shape[1]
+    h_inv = 1.0 / h
+    r2max = 4.0 * h * h
+    for a in prange(rows.size):
+        i = rows[a]
+        if kind[i] != BED:
+            continue
+        lo, hi = offsets[a], offsets[a + 1]
+        js = np.empty(hi - lo, np.int64)
+        ws = np.empty(hi - lo)
+        cnt = 0
+        for k in range(lo, hi):
+            j = indices[k]
+            if kind[j] != BED:
+                continue
+            r2 = 0.0
+            for d in range(dim):
+                t = x[i, d] - x[j, d]
+                r2 += t * t
+            if r2 >= r2max:
+                continue
+            js[cnt] = j
+            ws[cnt] = w(np.sqrt(r2), h_inv, wfac)
+            cnt += 1
+        n = _plane_normal(x, i, js[:cnt], ws[:cnt], dim)
+        for d in range(dim):
+            normal[i, d] = n[d]
+
+
+@njit(parallel=True, cache=True)
+def near_bed_velocity(x, u, kind, normal, rows, offsets, indices, h, wfac, u_out, zp_out):
+    """Shepard mean of the water's (fluid and TWP) velocity at every interface bed row, and the mean
+    distance z_p of that water from the bed along the normal (SPEC 9.4); z_p = 0 where none is near."""
+    dim = x.shape[1]
+    h_inv = 1.0 / h
+    r2max = 4.0 * h * h
+    for a in prange(rows.size):
+        i = rows[a]
+        if kind[i] != BED:
+            continue
+        s = 0.0
+        zs = 0.0
+        acc = np.zeros(dim)
+        for k in range(offsets[a], offsets[a + 1]):
+            j = indices[k]
+            if kind[j] > 1:  # FLUID, TURBID
+                continue
+            r2 = 0.0
+            dn = 0.0
+            for d in range(dim):
+                t = x[j, d] - x[i, d]
+                r2 += t * t
+                dn += t * normal[i, d]
+            if r2 >= r2max:
+                continue
+            wj = w(np.sqrt(r2), h_inv, wfac)
+            s += wj
+            zs += wj * dn
+            for d in range(dim):
+                acc[d] += wj * u[j, d]
+        if s > 0.0:
+            for d in range(dim):
+                u_out[i, d] = acc[d] / s
+            zp_out[i] = zs / s
+        else:
+            for d in range(dim):
+                u_out[i, d] = 0.0
+            zp_out[i] = 0.0
+
+
+@njit(cache=True)
+def _downslope(n, axis):
+    """Unit vector in the bed plane along the projection of ``axis`` (-1: steepest descent), pointing
+    down the slope; zero on a flat bed (for the steepest descent) or a degenerate projection."""
+    dim = n.shape[0]
+    v = np.zeros(dim)
+    if axis < 0:
+        v[dim - 1] = -1.0
+    else:
+        v[axis] = 1.0
+    vn = 0.0
+    for d in range(dim):
+        vn += v[d] * n[d]
+    s = 0.0
+    for d in range(dim):
+        v[d] -= vn * n[d]
+        s += v[d] * v[d]
+    if s < 1e-24:
+        return np.zeros(dim)
+    s = np.sqrt(s)
+    sign = -1.0 if v[dim - 1] > 0.0 else 1.0
+    for d in range(dim):
+        v[d] *= sign / s
+    return v
+
+
+@njit(parallel=True, cache=True)
+def erosion_criterion(x, kind, normal, u_bed, zp, rows, axis, radius, z_floor, rho_w, kappa, nu, ks, tan_phi,
+                      eta, shear_law, slope_law, tau_out, ratio_out, tdir_out):
+    """tau_b at every interface bed row, and Dey's factor at those above ``z_floor`` and within ``radius``
+    of the vertical ``axis`` (2D: of x = axis[0]; inf elsewhere: they never erode). ``shear_law`` 0: eq. (23),
+    tau_b = rho (kappa u_b)^2 (D cancels); 1: the log-law wall function tau_b = rho (kappa u_b /
+    ln(z_p/z0))^2, z0 = k_s/30 or nu/(9 u*). ``slope_law`` 0: eq. (21) with the flow's own direction
+    (SPEC 9.2's vector form); 1: eq. (22), gamma = 0 (the flow taken along the streamwise downslope); 2:
+    no slope correction. The particle erodes where tau_out >= tau_c * ratio_out."""
+    dim = x.shape[1]
+    for a in prange(rows.size):
+        i = rows[a]
+        tau_out[i] = 0.0
+        ratio_out[i] = np.inf
+        if kind[i] != BED:
+            continue
+        n = normal[i].copy()
+        un = 0.0
+        for d in range(dim):
+            un += u_bed[i, d] * n[d]
+        ut = np.empty(dim)
+        ub = 0.0
+        for d in range(dim):
+            ut[d] = u_bed[i, d] - un * n[d]
+            ub += ut[d] * ut[d]
+        ub = np.sqrt(ub)
+        if ub > 1e-12:
+            t = ut / ub
+        else:
+            t = _downslope(n, -1)
+        for d in range(dim):
+            tdir_out[i, d] = t[d]
+        if shear_law == 0:
+            tau_out[i] = rho_w * (kappa * ub) ** 2
+        elif zp[i] > 0.0 and ub > 0.0:
+            u_star = kappa * ub / 10.0
+            for _ in range(30):
+                z0 = ks / 30.0 if ks > 0.0 else nu / (9.0 * u_star)
+                u_star = kappa * ub / np.log(max(zp[i] / z0, 1.0 + 1e-9))
+            tau_out[i] = rho_w * u_star * u_star
+        r2 = 0.0
+        for d in range(dim - 1):
+            r2 += (x[i, d] - axis[d]) ** 2
+        if r2 >= radius * radius or x[i, dim - 1] < z_floor:
+            continue  # the margin and the floor: their stress is known, they never erode
+        if slope_law == 0:
+            ratio_out[i] = dey_ratio(n, t, tan_phi, eta)
+        elif slope_law == 1:
+            ratio_out[i] = dey_ratio(n, _downslope(n, 0), tan_phi, eta)
+        else:
+            ratio_out[i] = 1.0
+
+
+@njit(parallel=True, cache=True)
+def settling(x, kind, tau_b, rows, offsets, indices, dx, tau_max, out):
+    """``out[a]``: for a TWP row, the interface particle it settles on, else -1: the nearest one within
+    1.5 dx and at least dx/4 under it whose bed stress is under ``tau_max``."""
+    dim = x.shape[1]
+    for a in prange(rows.size):
+        i = rows[a]
+        out[a] = -1
+        if kind[i] != 1:  # TURBID
+            continue
+        best_r2 = (1.5 * dx) ** 2
+        for k in range(offsets[a], offsets[a + 1]):
+            j = indices[k]
+            if kind[j] != BED or tau_b[j] >= tau_max or x[i, dim - 1] - x[j, dim - 1] < 0.25 * dx:
+                continue
+            r2 = 0.0
+            for d in range(dim):
+                t = x[i, d] - x[j, d]
+                r2 += t * t
+            if r2 < best_r2:
+                best_r2 = r2
+                out[a] = j
+
+
+@njit(parallel=True, cache=True)
+def near_water(x, kind, rows, offsets, indices, r2max, out):
+    """``out[a]``: a fluid or TWP particle lies within sqrt(r2max) of rows[a]."""
+    dim = x.shape[1]
+    for a in prange(rows.size):
+        i = rows[a]
+        hit = False
+        for k in range(offsets[a], offsets[a + 1]):
+            j = indices[k]
+            if kind[j] > 1:
+                continue
+            r2 = 0.0
+            for d in range(dim):
+                t = x[i, d] - x[j, d]
+                r2 += t * t
+            if r2 < r2max:
+                hit = True
+                break
+        out[a] = hit
+
+
+@njit(parallel=True, cache=True)
+def nearest_of_kind(x, kind, gid, rows, offsets, indices, target, r2max, out):
+    """``out[a]``: the nearest particle of kind ``target`` to rows[a] within sqrt(r2max) (ties: the lower
+    global id, so every rank count picks the same), else -1."""
+    dim = x.shape[1]
+    for a in prange(rows.size):
+        i = rows[a]
+        best = -1
+        best_r2 = r2max
+        for k in range(offsets[a], offsets[a + 1]):
+            j = indices[k]
+            if kind[j] != target or j == i:
+                continue
+            r2 = 0.0
+            for d in range(dim):
+                t = x[i, d] - x[j, d]
+                r2 += t * t
+            if r2 < best_r2 - 1e-12 * r2max or (best >= 0 and abs(r2 - best_r2) <= 1e-12 * r2max
+                                                and gid[j] < gid[best]):
+                best, best_r2 = j, r2
+        out[a] = best

@@ -1,0 +1,167 @@
+"""Issue 5's physics checks on the 2D erodible channel (``cases/erosion_channel_2d.toml``): the bed erodes
+on one side of the threshold and not on the other, a slope beyond repose fails whatever the flow, and the
+sediment is conserved between the bed and the turbidity water particles."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pisph import kinds
+from pisph.neighbours import build
+from pisph.sediment import bed
+from pisph.sediment.scour import make_grid, measure
+
+from .runs import simulation
+
+pytestmark = pytest.mark.slow
+
+
+def run(tmp_path, t_end, *overrides):
+    sim = simulation("erosion_channel_2d", tmp_path, f"time.t_end={t_end}", *overrides)
+    st = sim.state
+    grid = make_grid(st, sim.case, sim.domain)
+    while st.t < t_end - 1e-9:
+        sim.stepper.step(st)
+    return sim, measure(st, sim.case, grid, sim.domain)[0]
+
+
+def undisturbed_stress(sim) -> float:
+    """rho u*^2 of the inflow's log law: the wall function's bed stress under a developed flow."""
+    return sim.case.physics.rho0 * sim.stepper.openbc.profile.u_star ** 2
+
+
+@pytest.mark.parametrize("factor, erodes", [(0.75, True), (1.33, False)])
+def test_log_law_threshold_both_sides(tmp_path, factor, erodes):
+    """With the wall-function bed stress the undisturbed bed carries rho u*^2 (0.09 Pa here; measured
+    0.084-0.090 Pa over the run): a critical stress 25 % under it erodes the bed, one 33 % over it
+    leaves every particle in place."""
+    probe = simulation("erosion_channel_2d", tmp_path / "probe")
+    tau0 = undisturbed_stress(probe)
+    sim, row = run(tmp_path, 0.5, 'sediment.bed_shear="log_law"', f"sediment.critical_stress={factor * tau0}")
+    st = sim.state
+    n_bed = np.count_nonzero(st.kind[: st.n_owned] == kinds.BED)
+    if erodes:
+        assert row["eroded"] >= 15, row  # of 20 erodible interface particles: the first layer goes
+        assert row["max_depth"] == pytest.approx(sim.case.discretisation.dx * math.ceil(row["max_depth"] /
+                                                                                       0.02 - 1e-9))
+    else:
+        assert row["eroded"] == 0 and row["max_depth"] == 0.0 and n_bed > 0, row
+
+
+@pytest.mark.parametrize("tau_c, erodes", [(0.18, True), (20.0, False)])
+def test_eq23_threshold_both_sides(tmp_path, tau_c, erodes):
+    """Eq. (23), tau_b = rho (kappa u_b)^2, reads the near-bed water at ~0.15 m/s at this spacing: 3-5 Pa.
+    The paper's 0.18 Pa erodes, 20 Pa does not."""
+    sim, row = run(tmp_path, 0.2, f"sediment.critical_stress={tau_c}")
+    tau = sim.stepper.erosion.tau_b
+    assert (row["eroded"] > 0) == erodes, row
+    if not erodes:
+        assert 1.0 < np.nanmax(tau[np.isfinite(tau)]) < tau_c
+
+
+def test_sediment_is_conserved(tmp_path):
+    """Every eroded bed particle is one TWP (none reaches the outlet in 1 s), and the volume missing from
+    the bed map equals the eroded particles' volume: 2D columns sit one per cell, so exactly."""
+    sim, row = run(tmp_path, 1.0, 'sediment.twp_velocity="interpolated"')
+    st = sim.state
+    assert row["eroded"] >= 40, row  # several layers, through the relabelling
+    assert row["turbid"] == row["eroded"]
+    assert row["map_volume"] == pytest.approx(row["eroded_volume"], rel=1e-12)
+    assert st.extra["eroded"] == row["eroded"]
+    # the bed keeps its layering under the new interface: every interface particle has water within the
+    # kernel support (it was labelled with water within 1.5 dx, which has moved on since), and no dormant
+    # one has water within 1.5 dx
+    k, x = st.kind[: st.n_owned], st.x[: st.n_owned]
+    water = x[kinds.mask(k, kinds.MOVING)]
+
+    def gap(sel):
+        return np.min(np.linalg.norm(x[sel][:, None] - water[None], axis=2), axis=1)
+
+    dx = sim.case.discretisation.dx
+    assert np.all(gap(k == kinds.BED) < 2.4 * dx)
+    if np.any(k == kinds.DORMANT):
+        assert gap(k == kinds.DORMANT).min() > 1.5 * dx
+
+
+def criterion(normal_tilt_deg: float, flow: float, tau_c: float):
+    """The erosion criterion on a lone interface particle of a bed tilted by ``normal_tilt_deg`` about y,
+    under a near-bed flow of ``flow`` m/s along x (eq. (23) stress)."""
+    b = math.radians(normal_tilt_deg)
+    x = np.zeros((1, 3))
+    n = np.array([[math.sin(b), 0.0, math.cos(b)]])
+    u = np.array([[flow, 0.0, 0.0]])
+    tau, ratio, tdir = np.zeros(1), np.zeros(1), np.zeros((1, 3))
+    bed.erosion_criterion(x, np.array([kinds.BED], np.int8), n, u, np.zeros(1), np.arange(1),
+                          np.zeros(2), 1.0, -1.0, 1000.0, 0.4, 1e-6, 0.0, math.tan(math.radians(35.0)), 0.85,
+                          0, 0, tau, ratio, tdir)
+    return tau[0] >= tau_c * ratio[0], tau[0], ratio[0]
+
+
+def test_slope_beyond_repose_fails():
+    """Still water: a flat bed and a 30 degree slope stay, a 40 degree slope (phi = 35) fails; and a
+    flow just under the flat-bed threshold erodes the downslope face of a 20 degree bed (Dey 0.5)."""
+    assert not criterion(0.0, 0.0, 0.18)[0]
+    assert not criterion(30.0, 0.0, 0.18)[0]
+    assert criterion(40.0, 0.0, 0.18)[0]
+    u_c = math.sqrt(0.18 / 1000.0) / 0.4  # eq. (23) at tau_b = tau_c
+    assert not criterion(0.0, 0.95 * u_c, 0.18)[0]
+    ok, tau, ratio = criterion(20.0, 0.95 * u_c, 0.18)  # n tilted towards +x: the flow goes downslope
+    assert ok and ratio < 0.9
+
+
+def test_relabel_search_sees_the_new_interface():
+    """The relabelling's nearest-interface search (ties by global id) on a column: the particle 2 dx
+    under an interface particle finds it, one 3 dx under finds none within 2.4 dx."""
+    x = np.array([[0.0, 0.0], [0.0, -0.04], [0.0, -0.06], [0.02, -0.04]])
+    kind = np.array([kinds.BED, kinds.DORMANT, kinds.DORMANT, kinds.BED], np.int8)
+    rows = np.array([1, 2])
+    nl = build(x, rows, np.arange(4), 0.048)
+    out = np.full(2, -7, np.int64)
+    bed.nearest_of_kind(x, kind, np.arange(4), rows, nl.offsets, nl.indices, kinds.BED, 0.048**2, out)
+    assert out.tolist() == [3, 3]  # 0.02 away beats 0.04; from -0.06, 0.028 beats 0.06
+
+
+def deposition_run(tmp_path, *extra):
+    sim, row = run(tmp_path, 1.5, 'sediment.bed_shear="log_law"', "sediment.critical_stress=0.06",
+                   'sediment.twp_velocity="interpolated"', *extra)
+    return sim, row, sim.state.extra.get("deposited", 0)
+
+
+def test_deposition_follows_the_settling_velocity(tmp_path):
+    """Off by default: nothing settles. On, a TWP that has travelled a spacing settles where the bed shear
+    velocity under it is below the settling velocity: grains falling at 5 cm/s settle more than ones
+    falling at 0.1 mm/s, which settle only in the pits' still water (tau_b ~ 1e-6 Pa there). Either way
+    eroded - deposited = TWPs, and the bed map misses that many particles, to a column per deposit (a
+    settled particle stays where it stopped, off the lattice)."""
+    _, row0, dep0 = deposition_run(tmp_path / "off")
+    assert row0["eroded"] > 0 and dep0 == 0
+    counts = {}
+    for w_s in (1e-4, 0.05):
+        sim, row, dep = deposition_run(tmp_path / f"w{w_s}", "sediment.deposition=true",
+                                       f"sediment.settling_velocity={w_s}")
+        net = row["eroded"] - dep
+        assert row["turbid"] == net
+        dx = sim.case.discretisation.dx
+        assert abs(row["map_volume"] - net * dx**2) <= dep * dx**2 + 1e-12, row
+        counts[w_s] = dep
+    assert counts[0.05] > max(counts[1e-4], 0) and counts[0.05] > 0.2 * row["eroded"], counts
+
+
+def test_settling_kernel_both_sides():
+    """The settling test on one TWP over one interface particle: it settles under tau_max, not over it,
+    not when level with the bed particle or further than 1.5 dx."""
+    dx = 0.02
+
+    def settles(dz, tau, lateral=0.0):
+        x = np.array([[lateral, dz], [0.0, 0.0]])
+        kind = np.array([kinds.TURBID, kinds.BED], np.int8)
+        out = np.full(1, -7, np.int64)
+        bed.settling(x, kind, np.array([0.0, tau]), np.array([0]), np.array([0, 2]), np.array([0, 1]), dx,
+                     1e-3, out)
+        return out[0] == 1
+
+    assert settles(dx, 5e-4) and not settles(dx, 2e-3)
+    assert not settles(0.1 * dx, 5e-4) and not settles(dx, 5e-4, lateral=1.2 * dx)

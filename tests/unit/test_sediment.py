@@ -1,0 +1,146 @@
+"""Issue 5's unit checks: Shields fits, Dey's slope factor (angle and vector forms), the TWP density and the
+MLS bed normal."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pisph.kernel import factors
+from pisph.neighbours import build
+from pisph.sediment import bed, threshold
+from pisph.sediment.erosion import near_points, twp_density
+
+PHI, ETA = math.radians(35.0), 0.85
+TAN = math.tan(PHI)
+
+
+def angle_ratio(beta=0.0, alpha=0.0, gamma=0.0):
+    return threshold.dey_ratio_angles(math.radians(alpha), math.radians(beta), math.radians(gamma), PHI, ETA)
+
+
+@pytest.mark.parametrize("kw, want", [
+    ({}, 1.0),
+    ({"beta": 10}, 0.737), ({"beta": -10}, 1.233),
+    ({"alpha": 10}, 0.935), ({"alpha": 10, "gamma": 90}, 0.737),
+    ({"alpha": 20, "beta": 20}, 0.219), ({"beta": 30}, 0.152), ({"beta": -30}, 1.580),
+    ({"beta": 34.9}, 0.003),
+])
+def test_dey_sample_values(kw, want):
+    """SPEC 9.2's table (three decimals, as printed there)."""
+    assert angle_ratio(**kw) == pytest.approx(want, abs=6e-4)
+
+
+def test_dey_flat_bed_is_one_for_any_flow_direction():
+    n = np.array([0.0, 0.0, 1.0])
+    for th in np.linspace(0, 2 * math.pi, 13):
+        t = np.array([math.cos(th), math.sin(th), 0.0])
+        assert threshold.dey_ratio(n, t, TAN, ETA) == pytest.approx(1.0, abs=1e-13)
+
+
+def test_dey_vector_form_equals_angle_form():
+    """On random normals and flow directions, with the angles defined consistently (SPEC 9.2): e1 the
+    streamwise axis projected on the bed and turned downslope, e2 = the in-plane normal to it, turned
+    downslope; sin beta = -e1_z, sin alpha = -e2_z, t = cos gamma e1 + sin gamma e2."""
+    rng = np.random.default_rng(1)
+    checked = 0
+    for _ in range(2000):
+        n = rng.normal(size=3)
+        n[2] = abs(n[2]) + 2.0  # slopes under ~35 degrees, mostly
+        n /= np.linalg.norm(n)
+        e1 = np.array([1.0, 0, 0]) - n[0] * n
+        e1 /= np.linalg.norm(e1)
+        e1 *= -1 if e1[2] > 0 else 1
+        e2 = np.cross(n, e1)
+        e2 *= -1 if e2[2] > 0 else 1
+        gamma = rng.uniform(-math.pi, math.pi)
+        t = math.cos(gamma) * e1 + math.sin(gamma) * e2
+        beta, alpha = math.asin(-e1[2]), math.asin(-e2[2])
+        a = threshold.dey_ratio_angles(alpha, beta, gamma, PHI, ETA)
+        v = threshold.dey_ratio(n, t, TAN, ETA)
+        assert v == pytest.approx(a, abs=1e-12)
+        checked += a > 0
+    assert checked > 1500  # most of them inside the stable range, not only the clipped zeros
+
+
+def test_dey_beyond_repose_is_unstable():
+    """A bed steeper than the angle of repose fails whatever the flow: the factor is 0."""
+    b = math.radians(36.0)
+    n = np.array([math.sin(b), 0.0, math.cos(b)])
+    for t in (np.array([math.cos(b), 0, -math.sin(b)]), np.array([0.0, 1.0, 0.0])):
+        assert threshold.dey_ratio(n, t, TAN, ETA) == 0.0
+
+
+@pytest.mark.parametrize("nu, table", [
+    (1.004e-6, {"soulsby_whitehouse": 0.0898, "van_rijn": 0.1189, "guo": 0.1181, "brownlie": 0.1169,
+                "cao": 0.1109}),
+    (1.139e-6, {"soulsby_whitehouse": 0.0950, "van_rijn": 0.1293, "guo": 0.1278, "brownlie": 0.1261,
+                "cao": 0.1142}),
+    (1.307e-6, {"soulsby_whitehouse": 0.1008, "van_rijn": 0.1418, "guo": 0.1394, "brownlie": 0.1370,
+                "cao": 0.1179}),
+])
+def test_shields_fits_reproduce_spec_table(nu, table):
+    """SPEC 9.1's table: theta_c for d = 0.08 mm, s = 2.65, to its four decimals (the D* printed there
+    was rounded, hence 2e-4)."""
+    for fit, want in table.items():
+        assert threshold.shields(fit, 8e-5, 2.65, nu) == pytest.approx(want, abs=2e-4), fit
+
+
+def test_shields_tau_c_and_viscosity():
+    """tau_c = theta_c (rho_s - rho) g d: Van Rijn at 20 C is 0.154 Pa (SPEC 9.1's worked example), and
+    the viscosity fit gives the table's nu at 10, 15 and 20 C within 0.6 %."""
+    assert threshold.critical_stress("van_rijn", 8e-5, 2650, 1000, 1.004e-6) == pytest.approx(0.154, abs=5e-4)
+    for T, nu in ((20, 1.004e-6), (15, 1.139e-6), (10, 1.307e-6)):
+        assert threshold.water_viscosity(T) == pytest.approx(nu, rel=6e-3)
+    with pytest.raises(ValueError, match="cao"):
+        threshold.shields("shields_1936", 8e-5, 2.65, 1e-6)
+
+
+class _Sed:
+    concentration, bed_layer_thickness, grain_density = 0.30, 0.005, 2650.0
+
+
+def test_twp_density_eq24_25():
+    """SPEC 9.5: 0.15 * 0.25 * 2650 + (1 - 0.0375) * 1000 = 1061.875 kg/m^3 at D = 0.02 m."""
+    assert twp_density(_Sed, 0.02, 1000.0) == pytest.approx(1061.875, abs=1e-9)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_mls_normal_exact_for_tilted_planes(dim):
+    """Interface particles on a tilted plane (a jittered lattice): every normal is the plane's."""
+    rng = np.random.default_rng(dim)
+    dx, h = 0.02, 0.024
+    m = 9
+    g = np.stack(np.meshgrid(*([np.arange(m) * dx] * (dim - 1)), indexing="ij"), -1).reshape(-1, dim - 1)
+    g = g + rng.uniform(-0.2, 0.2, g.shape) * dx
+    slope = np.array([0.3, -0.2])[: dim - 1]
+    z = 0.1 + g @ slope
+    x = np.column_stack([g, z])
+    kind = np.full(x.shape[0], 4, np.int8)  # BED
+    rows = np.arange(x.shape[0])
+    nl = build(x, rows, rows, 2 * h)
+    normal = np.zeros_like(x)
+    bed.mls_normals(x, kind, rows, nl.offsets, nl.indices, h, factors(dim, h)[0], normal)
+    want = np.append(-slope, 1.0) / math.sqrt(1 + slope @ slope)
+    np.testing.assert_allclose(normal, np.broadcast_to(want, normal.shape), atol=1e-10)
+
+
+def test_mls_normal_falls_back_when_alone():
+    x = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]])
+    kind = np.full(2, 4, np.int8)
+    rows = np.arange(2)
+    nl = build(x, rows, rows, 0.048)
+    normal = np.zeros_like(x)
+    bed.mls_normals(x, kind, rows, nl.offsets, nl.indices, 0.024, factors(3, 0.024)[0], normal)
+    np.testing.assert_array_equal(normal, [[0, 0, 1.0], [0, 0, 1.0]])
+
+
+def test_near_points_is_a_superset_of_the_reach():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0, 1, (500, 3))
+    p = rng.uniform(0, 1, (5, 3))
+    got = near_points(x, p, 0.1)
+    d = np.min(np.linalg.norm(x[:, None] - p[None], axis=2), axis=1)
+    assert np.all(got[d < 0.1]) and not np.all(got)
