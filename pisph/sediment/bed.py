@@ -13,9 +13,12 @@ BED = 4  # kinds.BED (numba sees literals)
 
 
 @njit(cache=True)
-def _plane_normal(x, i, js, ws, dim):
+def _plane_normal(x, i, js, ws, dim, sag):
     """Weighted least-squares plane z = c0 + c.(x - x_i) through the points ``js`` (weights ``ws``), its
-    upward unit normal; (0, .., 1) when the fit is ill-posed (too few points, cond(A) > 1e6)."""
+    upward unit normal; (0, .., 1) when the fit is ill-posed (too few points, cond(A) > 1e6) or the
+    weighted mean height of the other points is more than ``sag`` over the particle: it lies in a pit, whose
+    bottom faces up (fitted to the pit's sides, the bottom of a pit beside the pile leaned 35-55 degrees,
+    failed as beyond repose at zero stress, and the pit drilled down to the floor in four steps)."""
     m = dim
     a = np.zeros((m, m))
     b = np.zeros(m)
@@ -33,6 +36,14 @@ def _plane_normal(x, i, js, ws, dim):
     n[dim - 1] = 1.0
     if js.size < dim + 1 or np.linalg.cond(a) > 1e6:
         return n
+    zs = 0.0
+    ws_other = 0.0
+    for k in range(js.size):
+        if js[k] != i:
+            zs += ws[k] * x[js[k], dim - 1]
+            ws_other += ws[k]
+    if ws_other > 0.0 and zs / ws_other - x[i, dim - 1] > sag:
+        return n
     c = np.linalg.solve(a, b)
     s = 1.0
     for d in range(dim - 1):
@@ -45,9 +56,9 @@ def _plane_normal(x, i, js, ws, dim):
 
 
 @njit(parallel=True, cache=True)
-def mls_normals(x, kind, rows, offsets, indices, h, wfac, normal):
+def mls_normals(x, kind, rows, offsets, indices, h, wfac, sag, normal):
     """Unit normal of every interface bed row: the plane fitted by weighted least squares (W(r, h)) to its
-    interface neighbours within 2h, itself included (SPEC 9.3)."""
+    interface neighbours within 2h, itself included (SPEC 9.3); vertical in a pit (``_plane_normal``)."""
     dim = x.shape[1]
     h_inv = 1.0 / h
     r2max = 4.0 * h * h
@@ -72,7 +83,7 @@ def mls_normals(x, kind, rows, offsets, indices, h, wfac, normal):
             js[cnt] = j
             ws[cnt] = w(np.sqrt(r2), h_inv, wfac)
             cnt += 1
-        n = _plane_normal(x, i, js[:cnt], ws[:cnt], dim)
+        n = _plane_normal(x, i, js[:cnt], ws[:cnt], dim, sag)
         for d in range(dim):
             normal[i, d] = n[d]
 

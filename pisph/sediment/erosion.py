@@ -23,6 +23,9 @@ SLOPE_LAWS = {"dey": 0, "dey_gamma0": 1, "none": 2}
 #: interface particle within 2.4 D (two layers under a flat interface, as the walls have)
 WET_RADIUS = 1.5
 DUMMY_RADIUS = 2.4
+#: an interface particle more than this (in dx) under the mean height of the interface round it lies in a
+#: pit: its normal is vertical
+PIT_SAG = 0.5
 
 
 def twp_density(sed, dx: float, rho_w: float) -> float:
@@ -106,7 +109,8 @@ class Erosion:
         """MLS normals of the interface (SPEC 9.3) over the scheme's lists, after every rebuild that
         followed an erosion and at the start."""
         rows, off = self._bed_rows(stepper)
-        bed.mls_normals(st.x, st.kind, rows, off, stepper.nl.indices, self.h, self.wfac, st.normal)
+        bed.mls_normals(st.x, st.kind, rows, off, stepper.nl.indices, self.h, self.wfac, PIT_SAG * self.dx,
+                        st.normal)
         self.domain.refresh(st, ("normal",))
 
     def _bed_rows(self, stepper):

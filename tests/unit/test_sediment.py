@@ -122,7 +122,7 @@ def test_mls_normal_exact_for_tilted_planes(dim):
     rows = np.arange(x.shape[0])
     nl = build(x, rows, rows, 2 * h)
     normal = np.zeros_like(x)
-    bed.mls_normals(x, kind, rows, nl.offsets, nl.indices, h, factors(dim, h)[0], normal)
+    bed.mls_normals(x, kind, rows, nl.offsets, nl.indices, h, factors(dim, h)[0], 0.5 * dx, normal)
     want = np.append(-slope, 1.0) / math.sqrt(1 + slope @ slope)
     np.testing.assert_allclose(normal, np.broadcast_to(want, normal.shape), atol=1e-10)
 
@@ -133,7 +133,7 @@ def test_mls_normal_falls_back_when_alone():
     rows = np.arange(2)
     nl = build(x, rows, rows, 0.048)
     normal = np.zeros_like(x)
-    bed.mls_normals(x, kind, rows, nl.offsets, nl.indices, 0.024, factors(3, 0.024)[0], normal)
+    bed.mls_normals(x, kind, rows, nl.offsets, nl.indices, 0.024, factors(3, 0.024)[0], 0.005, normal)
     np.testing.assert_array_equal(normal, [[0, 0, 1.0], [0, 0, 1.0]])
 
 
@@ -144,3 +144,23 @@ def test_near_points_is_a_superset_of_the_reach():
     got = near_points(x, p, 0.1)
     d = np.min(np.linalg.norm(x[:, None] - p[None], axis=2), axis=1)
     assert np.all(got[d < 0.1]) and not np.all(got)
+
+
+def test_mls_normal_of_a_pit_bottom_faces_up():
+    """A particle one spacing down in a pit whose rim is on one side only (the pile on the other): the
+    plane fitted to the rim leans, but the bottom's normal is vertical; the rim keeps its lean."""
+    dx, h = 0.02, 0.024
+    g = np.stack(np.meshgrid(np.arange(5) * dx, np.arange(5) * dx, indexing="ij"), -1).reshape(-1, 2)
+    keep = g[:, 0] >= 2 * dx  # a bed on x >= 2 dx only: the pile stands at x < 2 dx
+    g = g[keep]
+    z = np.where(np.isclose(g[:, 0], 2 * dx) & np.isclose(g[:, 1], 2 * dx), -dx, 0.0)
+    x = np.column_stack([g, z])
+    kind = np.full(x.shape[0], 4, np.int8)
+    rows = np.arange(x.shape[0])
+    nl = build(x, rows, rows, 2 * h)
+    normal = np.zeros_like(x)
+    bed.mls_normals(x, kind, rows, nl.offsets, nl.indices, h, factors(3, h)[0], 0.5 * dx, normal)
+    bottom = int(np.flatnonzero(z < 0)[0])
+    np.testing.assert_array_equal(normal[bottom], [0.0, 0.0, 1.0])
+    rim = int(np.flatnonzero(np.isclose(g[:, 0], 3 * dx) & np.isclose(g[:, 1], 2 * dx))[0])
+    assert abs(normal[rim, 0]) > 0.1  # the rim's plane takes in the pit's bottom: it leans
