@@ -1,4 +1,4 @@
-"""Command line: ``pisph run | check | info | export | post``.
+"""Command line: ``pisph run | check | info | export | post | job``.
 
 Exit codes: 0 success, 2 bad input (case file, run directory), 3 the run stopped on a guard.
 """
@@ -41,7 +41,57 @@ def _parser() -> argparse.ArgumentParser:
     post.add_argument("run_dir")
     post.add_argument("--from", dest="t_from", type=float, default=None, metavar="T",
                       help="start of the time averages, s (default: half of t_end)")
+    job = sub.add_parser("job", help="write a SLURM batch script for a case, its resources checked against "
+                         "an estimate of its memory and run time")
+    job.add_argument("case", help="TOML case file")
+    job.add_argument("--nodes", type=int, required=True)
+    job.add_argument("--ntasks-per-node", type=int, required=True, help="MPI ranks per node (one core each)")
+    job.add_argument("--time", required=True, metavar="HH:MM:SS", help="SLURM time limit (or D-HH:MM:SS)")
+    job.add_argument("--partition")
+    job.add_argument("--account")
+    job.add_argument("--mem-per-node", type=float, metavar="GB", help="memory to ask for per node")
+    job.add_argument("--launcher", default="srun", help="srun (default) or mpirun")
+    job.add_argument("--quick", action="store_true", help="apply the case's [quick] overrides")
+    job.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                     help="override a case key (repeatable); the script passes it on")
+    job.add_argument("--name", help="job and run name (default: the case's); the script is jobs/NAME.sbatch")
+    job.add_argument("--output", help="where to write the script (default: jobs/NAME.sbatch; - for stdout)")
+    job.add_argument("--overwrite", action="store_true", help="replace an existing script")
     return p
+
+
+def _job(args) -> int:
+    from pathlib import Path
+
+    from .io.atomic import atomic_write_text
+    from .jobs import JobError, Request, check, estimate, render, validate
+
+    try:
+        case = load_case(args.case, quick=args.quick, overrides=args.set)
+        req = Request(args.nodes, args.ntasks_per_node, args.time, args.partition, args.account,
+                      args.launcher, args.mem_per_node)
+        validate(req)
+        est = estimate(case, req)
+        warnings = check(case, req, est)
+    except (CaseError, JobError) as e:
+        print(f"pisph: error: {e}", file=sys.stderr)
+        return 2
+    name = args.name or case.name
+    text = render(args.case, case, req, est, args.set, name, args.quick)
+    if args.output == "-":
+        sys.stdout.write(text)
+    else:
+        path = Path(args.output or f"jobs/{name}.sbatch")
+        if path.exists() and not args.overwrite:
+            print(f"pisph: error: {path} exists; --overwrite replaces it", file=sys.stderr)
+            return 2
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(path, text)
+        print(f"pisph: wrote {path}: {est.particles} particles, about {est.steps} steps; submit with "
+              f"sbatch {path}")
+    for w in warnings:
+        print(f"pisph: warning: {w}", file=sys.stderr)
+    return 0
 
 
 def _post(args) -> int:
@@ -115,6 +165,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.command == "post":
         return _post(args)
+    if args.command == "job":
+        return _job(args)
     if args.command == "info":
         from .io.info import run_info
 

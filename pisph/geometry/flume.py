@@ -121,10 +121,11 @@ def _join(a: Walls, b: Walls) -> Walls:
                  np.concatenate([a.normal, b.normal]), np.concatenate([a.parent, parent_b]))
 
 
-def build(case):
+def build(case, pack: bool = True):
     """The flume: x in [0, length) water, the inlet buffer below x = 0 and the outlet buffer from x = length,
     a bed (wall particles at z = 0, the datum of every height) running under both buffers, side walls
-    (3D) and the optional cylinder."""
+    (3D) and the optional cylinder. ``pack`` False skips the packing round the cylinder (the particle
+    count is the same: for estimates)."""
     from .scenes import Scene
 
     check(case)
@@ -188,7 +189,7 @@ def build(case):
 
     st = new_state(dim, x, kind, np.full(n, rho0 * dx**dim), np.full(n, rho0), normal=normal,
                    parent_gid=parent, u=vel, p=p)
-    if "cylinder_x" in info:  # even out the water where the rings meet the lattice, then re-apply u and p
+    if "cylinder_x" in info and pack:  # even out the water where rings meet lattice, then re-apply u and p
         from .packing import pack
 
         info["packing_max_shift_dx"] = pack(st, dx, case.h, case.scheme.free_surface_threshold)

@@ -173,10 +173,10 @@ def periodic_box(case) -> Scene:
     return Scene(st, np.zeros(dim), np.full(dim, n * dx), (True,) * dim, {"length": n * dx})
 
 
-def flume(case) -> Scene:
+def flume(case, pack: bool = True) -> Scene:
     from .flume import build
 
-    return build(case)
+    return build(case, pack)
 
 
 BUILDERS = {"flume": flume, "tank": tank, "dam_break": dam_break, "channel": channel,

@@ -21,6 +21,22 @@ def simulation(name: str, tmp_path, *overrides: str, quick: bool = True) -> Simu
     return Simulation(case, overwrite=True, quiet=True, write_output=False)
 
 
+def run_and_post(name: str, run: Path, ranks: int = 2, timeout: float = 3600) -> dict:
+    """``mpirun -n ranks pisph run`` of a shipped case into ``run``, then ``pisph post``: its summary."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    pisph = [sys.executable, "-m", "pisph.cli"]
+    subprocess.run(["mpirun", "-n", str(ranks), *pisph, "run", str(CASES / f"{name}.toml"), "--quiet",
+                    "--set", f"output.dir={str(run)!r}"], check=True, cwd=ROOT, env=env, timeout=timeout)
+    subprocess.run([*pisph, "post", str(run)], check=True, cwd=ROOT, env=env, timeout=600,
+                   stdout=subprocess.DEVNULL)
+    return json.loads((run / "post" / "summary.json").read_text())
+
+
 def fluid(st) -> np.ndarray:
     return np.flatnonzero(st.kind[: st.n_owned] == kinds.FLUID)
 

@@ -7,18 +7,13 @@ and the particle budget closes.
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 
 from pisph import kinds
 from pisph.post.flume import channel_row, channel_summary, flume
 
-from .runs import CASES, ROOT, simulation
+from .runs import CASES, run_and_post, simulation
 
 pytestmark = pytest.mark.slow
 
@@ -65,14 +60,8 @@ def test_inlet_outlet_channel(name, tmp_path):
 @pytest.fixture(scope="module")
 def cylinder(tmp_path_factory):
     """The coarse Roulund case on 2 ranks (about 10 minutes here), then `pisph post`: its summary."""
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
     run = tmp_path_factory.mktemp("cylinder") / "run"
-    pisph = [sys.executable, "-m", "pisph.cli"]
-    subprocess.run(["mpirun", "-n", "2", *pisph, "run", str(CASES / "roulund2005_coarse.toml"), "--quiet",
-                    "--set", f"output.dir={str(run)!r}"], check=True, cwd=ROOT, env=env, timeout=3600)
-    subprocess.run([*pisph, "post", str(run)], check=True, cwd=ROOT, env=env, timeout=600,
-                   stdout=subprocess.DEVNULL)
-    return run, json.loads((run / "post" / "summary.json").read_text())
+    return run, run_and_post("roulund2005_coarse", run)
 
 
 @pytest.mark.long

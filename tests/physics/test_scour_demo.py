@@ -7,31 +7,20 @@ figures and data are checked against the run's own scour.csv and bed maps."""
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 
 from pisph.post.scour import bed_maps, read_bed, read_scour
 
-from .runs import CASES, ROOT
+from .runs import run_and_post
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
     run = tmp_path_factory.mktemp("demo") / "run"
-    pisph = [sys.executable, "-m", "pisph.cli"]
-    subprocess.run(["mpirun", "-n", "2", *pisph, "run", str(CASES / "cylinder_scour_demo.toml"), "--quiet",
-                    "--set", f"output.dir={str(run)!r}"], check=True, cwd=ROOT, env=env, timeout=1800)
-    subprocess.run([*pisph, "post", str(run)], check=True, cwd=ROOT, env=env, timeout=600,
-                   stdout=subprocess.DEVNULL)
-    return run, json.loads((run / "post" / "summary.json").read_text())
+    return run, run_and_post("cylinder_scour_demo", run, timeout=1800)
 
 
 def test_scour_starts_beside_the_pile_and_is_deepest_upstream(demo):
