@@ -623,8 +623,8 @@ SCHEMA: dict[str, SectionSpec] = {
         SectionSpec("sediment", "erodible bed (Wang et al. 2018 sec. 2.2, SPEC 9): bed particles within "
                     "geometry.erodible_radius turn into turbidity water particles (TWP) where the bed shear "
                     "stress exceeds the slope-corrected critical stress; absent: no sediment code runs", (
-            _len("bed_depth", "thickness of the erodible sediment under the bed surface z = 0; its lowest "
-                 "wall_layers - 1 layers are a fixed floor"),
+            _len("bed_depth", "thickness of the sediment under the bed surface z = 0; its lowest wall_layers "
+                 "layers are a floor that never erodes"),
             _len("d50", "median grain size", default=8.0e-5),
             KeySpec("grain_density", "float", "grain density rho_s, kg/m^3", default=2650.0,
                     range=Range(1000.0, 20000.0, lo_strict=True)),

@@ -44,7 +44,7 @@ def keep_out(x, u, normal, kind, rows, offsets, indices, dx, erodible, moved):
             dn = 0.0
             for d in range(dim):
                 dn += (x[i, d] + shift[d] - x[j, d]) * nj[d]
-            if dn >= gap or dn < -2.0 * dx:
+            if dn >= gap or dn < (-0.5 if column else -2.0) * dx:  # beside a higher column is not in it
                 continue
             lat = 0.0
             for d in range(dim):

@@ -22,8 +22,12 @@ def read_scour(run: Path) -> dict[str, np.ndarray]:
     path = run / SCOUR_CSV
     if not path.exists():
         raise ValueError(f"{run}: no {SCOUR_CSV}: not an erosion run, or it wrote no output yet")
+    names = path.read_text(encoding="utf-8").split("\n", 1)[0].split(",")
     data = np.atleast_2d(np.loadtxt(path, delimiter=",", skiprows=1))
-    return dict(zip(("t", "step", *SCOUR_COLUMNS), data.T, strict=True))
+    cols = dict(zip(names, data.T, strict=True))
+    for c in SCOUR_COLUMNS:  # a run of an earlier version lacks the newer columns
+        cols.setdefault(c, np.zeros(data.shape[0]))
+    return cols
 
 
 def read_bed(path: Path) -> tuple[list[np.ndarray], np.ndarray, float]:
@@ -65,8 +69,9 @@ def scour_report(run: Path, case) -> dict:
         "front_m": float(s["front"][-1]), "rear_m": float(s["rear"][-1]),
         "left_m": float(s["left"][-1]), "right_m": float(s["right"][-1]),
         "time_to_90pct_s": float(s["t"][reached[0]]) if reached.size else math.nan,
-        "eroded_particles": int(s["eroded"][-1]), "eroded_volume_m3": float(s["eroded_volume"][-1]),
-        "bed_map_volume_m3": float(s["map_volume"][-1]), "turbid": int(s["turbid"][-1]),
+        "eroded_particles": int(s["eroded"][-1]), "deposited_particles": int(s["deposited"][-1]),
+        "net_eroded_volume_m3": float(s["net_volume"][-1]), "bed_map_volume_m3": float(s["map_volume"][-1]),
+        "turbid": int(s["turbid"][-1]),
     }
     # the deepest of the upstream and downstream halves round the pile (from the last bed map)
     if maps and case.dim == 3:

@@ -81,8 +81,8 @@ class Erosion:
         g, s = abs(case.physics.gravity[-1]), sed.grain_density / self.rho_w
         self.w_s = sed.settling_velocity or threshold.settling_velocity(sed.d50, s, case.physics.nu, g)
         levels = int(round(sed.bed_depth / self.dx))
-        # the lowest wall_layers - 1 layers stay as the floor's dummies: nothing below them holds the water
-        self.z_floor = -(levels - d.wall_layers + 1) * self.dx - 0.25 * self.dx
+        # the lowest wall_layers layers never erode: the last interface keeps its wall_layers - 1 dummies
+        self.z_floor = -(levels - d.wall_layers) * self.dx - 0.25 * self.dx
         self.ks = case.geometry.params.get("bed_roughness") or 0.0
         from ..geometry.flume import cylinder_x, cylinder_y
 
@@ -218,7 +218,9 @@ class Erosion:
         pile = self._pile(st)
         cand = np.flatnonzero(kinds.mask(k[:n], kinds.SEDIMENT) | pile[:n])
         rows = cand[near_points(st.x[cand], fresh, (WET_RADIUS + DUMMY_RADIUS + 0.5) * dx)]
-        others = np.flatnonzero(kinds.mask(k, (kinds.FLUID, kinds.TURBID, kinds.WALL) + kinds.SEDIMENT))
+        # DUMMY and BURIED too: pile particles that turn wall in the first pass are parents in the second
+        seen = (kinds.FLUID, kinds.TURBID, kinds.WALL, kinds.DUMMY, kinds.BURIED) + kinds.SEDIMENT
+        others = np.flatnonzero(kinds.mask(k, seen))
         origin = dom.grid_origin(st.x[others])
         nl = neighbours.build(st.x, rows, others, DUMMY_RADIUS * dx * (1 + 1e-9), origin, st.gid)
         wet = np.zeros(rows.size, np.bool_)

@@ -16,8 +16,8 @@ from ..io.atomic import atomic_path
 from ..io.probes import ProbeWriter, fmt
 
 SCOUR_CSV = "scour.csv"
-SCOUR_COLUMNS = ("max_depth", "front", "rear", "left", "right", "eroded", "eroded_volume", "map_volume",
-                 "turbid")
+SCOUR_COLUMNS = ("max_depth", "front", "rear", "left", "right", "eroded", "deposited", "net_volume",
+                 "map_volume", "turbid")
 BED_DIR = "bed"
 
 
@@ -32,9 +32,10 @@ class BedGrid:
 
 
 def make_grid(st, case, domain) -> BedGrid:
-    """Cells of side dx over the sediment's extent, centred on the bed's lattice columns."""
+    """Cells of side dx over the sediment's extent (the floor never erodes, so the extent holds through
+    restarts), centred on the bed's lattice columns."""
     dx, dim = case.discretisation.dx, case.dim
-    sed = kinds.mask(st.kind[: st.n_owned], kinds.SEDIMENT + (kinds.TURBID,))
+    sed = kinds.mask(st.kind[: st.n_owned], kinds.SEDIMENT)
     xh = st.x[: st.n_owned][sed, : dim - 1]
     lo = domain.allreduce_array(xh.min(axis=0) if xh.size else np.full(dim - 1, np.inf), "min")
     hi = domain.allreduce_array(xh.max(axis=0) if xh.size else np.full(dim - 1, -np.inf), "max")
@@ -90,10 +91,10 @@ def measure(st, case, grid: BedGrid, domain) -> tuple[dict, np.ndarray]:
     for name in ("front", "rear", "left", "right"):
         p = pile_points(case).get(name)
         row[name] = _point_depth(st, p, 0.6 * dx, domain) if p is not None else math.nan
-    eroded = int(st.extra.get("eroded", 0))
-    row["eroded"] = eroded
-    row["eroded_volume"] = eroded * dx**dim
-    row["map_volume"] = float(np.nansum(np.clip(depth, 0.0, None))) * dx ** (dim - 1)
+    eroded, deposited = int(st.extra.get("eroded", 0)), int(st.extra.get("deposited", 0))
+    row["eroded"], row["deposited"] = eroded, deposited
+    row["net_volume"] = (eroded - deposited) * dx**dim  # one bed particle, one unit of sediment
+    row["map_volume"] = float(np.nansum(depth)) * dx ** (dim - 1)  # deposits above z = 0 count negative
     turbid = int(np.count_nonzero(st.kind[: st.n_owned] == kinds.TURBID))
     row["turbid"] = domain.allreduce(turbid)
     return row, zb

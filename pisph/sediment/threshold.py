@@ -24,7 +24,8 @@ def water_viscosity(temperature_c: float) -> float:
 
 def settling_velocity(d: float, s: float, nu: float, g: float = 9.81) -> float:
     """Fall velocity of a natural grain, Ferguson & Church (2004): w_s = R g d^2 / (C1 nu + sqrt(0.75 C2
-    R g d^3)), R = s - 1, C1 = 18, C2 = 1 (smooth spheres; the Stokes limit for fine sand)."""
+    R g d^3)), R = s - 1, C1 = 18, C2 = 1 (natural grains, sieve diameters; the Stokes limit for fine
+    sand)."""
     r = s - 1.0
     return r * g * d * d / (18.0 * nu + math.sqrt(0.75 * r * g * d**3))
 

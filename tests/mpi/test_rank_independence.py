@@ -78,7 +78,7 @@ def test_same_result_on_any_rank_count(name, shared_tmp):
         np.testing.assert_array_equal(dist[k], serial[k], err_msg=k)
     if name == "erosion_2d":
         eroded = par.state.extra["eroded"]
-        assert eroded >= 60 and np.count_nonzero(dist["kind"] == 1) == eroded, eroded
+        assert eroded >= 40 and np.count_nonzero(dist["kind"] == 1) == eroded, eroded
     lengths = par.domain.hi - par.domain.lo
     for k in FIELDS:
         diff = dist[k] - serial[k]

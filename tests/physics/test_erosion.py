@@ -43,10 +43,13 @@ def test_log_law_threshold_both_sides(tmp_path, factor, erodes):
     sim, row = run(tmp_path, 0.5, 'sediment.bed_shear="log_law"', f"sediment.critical_stress={factor * tau0}")
     st = sim.state
     n_bed = np.count_nonzero(st.kind[: st.n_owned] == kinds.BED)
+    dx = sim.case.discretisation.dx
     if erodes:
         assert row["eroded"] >= 15, row  # of 20 erodible interface particles: the first layer goes
-        assert row["max_depth"] == pytest.approx(sim.case.discretisation.dx * math.ceil(row["max_depth"] /
-                                                                                       0.02 - 1e-9))
+        # whole layers, and never into the floor: 0.1 m of sediment at dx = 0.02 m, its lowest three
+        # layers fixed, erode at most three layers
+        layers = round(row["max_depth"] / dx)
+        assert row["max_depth"] == pytest.approx(layers * dx) and 1 <= layers <= 3, row
     else:
         assert row["eroded"] == 0 and row["max_depth"] == 0.0 and n_bed > 0, row
 
@@ -69,7 +72,7 @@ def test_sediment_is_conserved(tmp_path):
     st = sim.state
     assert row["eroded"] >= 40, row  # several layers, through the relabelling
     assert row["turbid"] == row["eroded"]
-    assert row["map_volume"] == pytest.approx(row["eroded_volume"], rel=1e-12)
+    assert row["map_volume"] == pytest.approx(row["net_volume"], rel=1e-12)
     assert st.extra["eroded"] == row["eroded"]
     # the bed keeps its layering under the new interface: every interface particle has water within the
     # kernel support (it was labelled with water within 1.5 dx, which has moved on since), and no dormant
@@ -113,15 +116,18 @@ def test_slope_beyond_repose_fails():
 
 
 def test_relabel_search_sees_the_new_interface():
-    """The relabelling's nearest-interface search (ties by global id) on a column: the particle 2 dx
-    under an interface particle finds it, one 3 dx under finds none within 2.4 dx."""
-    x = np.array([[0.0, 0.0], [0.0, -0.04], [0.0, -0.06], [0.02, -0.04]])
-    kind = np.array([kinds.BED, kinds.DORMANT, kinds.DORMANT, kinds.BED], np.int8)
-    rows = np.array([1, 2])
-    nl = build(x, rows, np.arange(4), 0.048)
-    out = np.full(2, -7, np.int64)
-    bed.nearest_of_kind(x, kind, np.arange(4), rows, nl.offsets, nl.indices, kinds.BED, 0.048**2, out)
-    assert out.tolist() == [3, 3]  # 0.02 away beats 0.04; from -0.06, 0.028 beats 0.06
+    """The relabelling's nearest-interface search: the nearer of two wins, a tie goes to the lower global
+    id whatever the order, and a particle with none within 2.4 dx finds none."""
+    x = np.array([[0.0, 0.0], [0.0, -0.04], [0.0, -0.06], [0.02, -0.04], [0.0, -0.12], [-0.02, -0.04]])
+    kind = np.array([kinds.BED, kinds.DORMANT, kinds.DORMANT, kinds.BED, kinds.DORMANT, kinds.BED], np.int8)
+    gid = np.array([0, 1, 2, 9, 4, 7])
+    rows = np.array([1, 2, 4])
+    nl = build(x, rows, np.arange(6), 0.048)
+    out = np.full(3, -7, np.int64)
+    bed.nearest_of_kind(x, kind, gid, rows, nl.offsets, nl.indices, kinds.BED, 0.048**2, out)
+    # row 1: particles 3 and 5 both 0.02 away: gid 7 (index 5) beats gid 9; row 2: 5 and 3 at 0.028
+    # again tie, 5 wins; row 4 at -0.12: the nearest interface is 0.08 away, beyond 2.4 dx
+    assert out.tolist() == [5, 5, -1]
 
 
 def deposition_run(tmp_path, *extra):

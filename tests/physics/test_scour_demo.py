@@ -40,7 +40,7 @@ def test_sediment_budget(demo):
     volume to within 25 % (cells next to the pile hold ring particles, not one lattice column each)."""
     run, summary = demo
     assert 0 < summary["turbid"] <= summary["eroded_particles"]
-    assert summary["bed_map_volume_m3"] == pytest.approx(summary["eroded_volume_m3"], rel=0.25)
+    assert summary["bed_map_volume_m3"] == pytest.approx(summary["net_eroded_volume_m3"], rel=0.25)
 
 
 def test_report_matches_the_run(demo):
