@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..sediment.scour import BED_DIR, SCOUR_COLUMNS, SCOUR_CSV
+from ..sediment.scour import BED_DIR, SCOUR_COLUMNS, SCOUR_CSV, smoothed
 
 #: Wang et al. (2018) Table 1: flow depth h (m), friction velocity u* (m/s), measured and ISPH maximum
 #: scour depth (m)
@@ -63,9 +63,11 @@ def scour_report(run: Path, case) -> dict:
     out = run / "post"
     out.mkdir(exist_ok=True)
     d_max = float(s["max_depth"][-1])
+    if maps:  # the last map's smoothed maximum (what the run writes; read again for runs of before)
+        d_max = float(np.nanmax(smoothed(-read_bed(maps[-1])[1])))
     reached = np.flatnonzero(s["max_depth"] >= 0.9 * d_max) if d_max > 0 else np.zeros(0, int)
     summary = {
-        "t_end": float(s["t"][-1]), "max_scour_m": d_max,
+        "t_end": float(s["t"][-1]), "max_scour_m": d_max, "max_scour_cell_m": float(s["max_cell"][-1]),
         "front_m": float(s["front"][-1]), "rear_m": float(s["rear"][-1]),
         "left_m": float(s["left"][-1]), "right_m": float(s["right"][-1]),
         "time_to_90pct_s": float(s["t"][reached[0]]) if reached.size else math.nan,
@@ -79,7 +81,8 @@ def scour_report(run: Path, case) -> dict:
         from ..geometry.flume import cylinder_x
 
         X = np.meshgrid(*axes, indexing="ij")[0]
-        depth = -zb
+        depth = smoothed(-zb)
+        summary["max_scour_cell_m"] = float(np.nanmax(-zb))
         summary["max_scour_upstream_m"] = float(np.nanmax(np.where(X < cylinder_x(case), depth, np.nan)))
         summary["max_scour_downstream_m"] = float(np.nanmax(np.where(X > cylinder_x(case), depth, np.nan)))
         bed_mesh(axes, zb, out / "bed_surface.vtu")

@@ -16,8 +16,8 @@ from ..io.atomic import atomic_path
 from ..io.probes import ProbeWriter, fmt
 
 SCOUR_CSV = "scour.csv"
-SCOUR_COLUMNS = ("max_depth", "front", "rear", "left", "right", "eroded", "deposited", "net_volume",
-                 "map_volume", "turbid")
+SCOUR_COLUMNS = ("max_depth", "max_cell", "front", "rear", "left", "right", "eroded", "deposited",
+                 "net_volume", "map_volume", "turbid")
 BED_DIR = "bed"
 
 
@@ -59,6 +59,22 @@ def bed_elevation(st, grid: BedGrid, domain) -> np.ndarray:
     return top.reshape(grid.shape)
 
 
+def smoothed(depth: np.ndarray) -> np.ndarray:
+    """The depth map averaged over each cell and its neighbours (3 x 3 cells, 3 in 2D) that hold bed, where
+    at least half of them do. One column, a spacing wide, can drop two or three layers below the columns
+    round it at this resolution (the demo's deepest cell is 0.30 m where the 3 x 3 mean is 0.16 m): the
+    hole's depth is read from the smoothed map."""
+    ok = np.isfinite(depth)
+    d = np.pad(np.where(ok, depth, 0.0), 1)
+    w = np.pad(ok.astype(float), 1)
+    total, count = np.zeros_like(depth), np.zeros_like(depth)
+    for off in np.ndindex(*([3] * depth.ndim)):
+        sl = tuple(slice(o, o + n) for o, n in zip(off, depth.shape, strict=True))
+        total += d[sl]
+        count += w[sl]
+    return np.where(ok & (count >= 0.5 * 3**depth.ndim), total / np.maximum(count, 1.0), np.nan)
+
+
 def _point_depth(st, point, reach, domain) -> float:
     """Scour depth at a horizontal point: minus the highest bed particle within ``reach`` of it."""
     dim = st.dim
@@ -87,7 +103,9 @@ def measure(st, case, grid: BedGrid, domain) -> tuple[dict, np.ndarray]:
     dx, dim = case.discretisation.dx, case.dim
     zb = bed_elevation(st, grid, domain)
     depth = -zb
-    row = {"max_depth": float(np.nanmax(depth)) if np.any(np.isfinite(depth)) else math.nan}
+    sm = smoothed(depth)
+    row = {"max_depth": float(np.nanmax(sm)) if np.any(np.isfinite(sm)) else math.nan,
+           "max_cell": float(np.nanmax(depth)) if np.any(np.isfinite(depth)) else math.nan}
     for name in ("front", "rear", "left", "right"):
         p = pile_points(case).get(name)
         row[name] = _point_depth(st, p, 0.6 * dx, domain) if p is not None else math.nan

@@ -48,10 +48,10 @@ def test_log_law_threshold_both_sides(tmp_path, factor, erodes):
         assert row["eroded"] >= 15, row  # of 20 erodible interface particles: the first layer goes
         # whole layers, and never into the floor: 0.1 m of sediment at dx = 0.02 m, its lowest three
         # layers fixed, erode at most three layers
-        layers = round(row["max_depth"] / dx)
-        assert row["max_depth"] == pytest.approx(layers * dx) and 1 <= layers <= 3, row
+        layers = round(row["max_cell"] / dx)
+        assert row["max_cell"] == pytest.approx(layers * dx) and 1 <= layers <= 3, row
     else:
-        assert row["eroded"] == 0 and row["max_depth"] == 0.0 and n_bed > 0, row
+        assert row["eroded"] == 0 and row["max_cell"] == 0.0 and n_bed > 0, row
 
 
 @pytest.mark.parametrize("tau_c, erodes", [(0.18, True), (20.0, False)])

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from pisph.post.scour import bed_maps, read_bed, read_scour
+from pisph.sediment.scour import smoothed
 
 from .runs import run_and_post
 
@@ -54,7 +55,8 @@ def test_report_matches_the_run(demo):
     s = read_scour(run)
     assert summary["max_scour_m"] == s["max_depth"][-1]
     axes, zb, t = read_bed(bed_maps(run)[-1])
-    assert t == pytest.approx(s["t"][-1]) and np.nanmax(-zb) == pytest.approx(summary["max_scour_m"])
+    assert t == pytest.approx(s["t"][-1]) and np.nanmax(-zb) == pytest.approx(summary["max_scour_cell_m"])
+    assert np.nanmax(smoothed(-zb)) == pytest.approx(summary["max_scour_m"])
     mesh = meshio.read(post / "bed_surface.vtu")
     assert mesh.points.shape[0] == zb.size
     np.testing.assert_allclose(mesh.point_data["scour_depth"], -np.nan_to_num(zb).ravel())

@@ -164,3 +164,18 @@ def test_mls_normal_of_a_pit_bottom_faces_up():
     np.testing.assert_array_equal(normal[bottom], [0.0, 0.0, 1.0])
     rim = int(np.flatnonzero(np.isclose(g[:, 0], 3 * dx) & np.isclose(g[:, 1], 2 * dx))[0])
     assert abs(normal[rim, 0]) > 0.1  # the rim's plane takes in the pit's bottom: it leans
+
+
+def test_smoothed_depth_map():
+    """The 3 x 3 mean over the cells that hold bed: a lone deep column is averaged with its neighbours, a
+    uniform hole keeps its depth, and a cell with under half its neighbourhood in the bed is left out."""
+    from pisph.sediment.scour import smoothed
+
+    d = np.zeros((5, 5))
+    d[2, 2] = 0.9
+    assert np.nanmax(smoothed(d)) == pytest.approx(0.1)
+    d = np.full((5, 5), 0.2)
+    d[0, :] = np.nan
+    sm = smoothed(d)
+    np.testing.assert_allclose(sm[1:, 1:-1], 0.2)  # the edges of the bed see 6 of 9 cells: kept
+    assert np.all(np.isnan(sm[0])) and np.isnan(sm[1, 0]) and np.isnan(sm[-1, -1])  # corners: 4 of 9
