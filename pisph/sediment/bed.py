@@ -6,7 +6,7 @@ neighbours are ``indices[offsets[a]:offsets[a+1]]``."""
 import numpy as np
 from numba import njit, prange
 
-from ..kernel import w
+from ..kernel import dist2, w
 from .threshold import dey_ratio
 
 BED = 4  # kinds.BED (numba sees literals)
@@ -74,10 +74,7 @@ def mls_normals(x, kind, rows, offsets, indices, h, wfac, sag, normal):
             j = indices[k]
             if kind[j] != BED:
                 continue
-            r2 = 0.0
-            for d in range(dim):
-                t = x[i, d] - x[j, d]
-                r2 += t * t
+            r2 = dist2(x, i, j)
             if r2 >= r2max:
                 continue
             js[cnt] = j
@@ -223,10 +220,7 @@ def settling(x, kind, tau_b, rows, offsets, indices, dx, tau_max, out):
             j = indices[k]
             if kind[j] != BED or tau_b[j] >= tau_max or x[i, dim - 1] - x[j, dim - 1] < 0.25 * dx:
                 continue
-            r2 = 0.0
-            for d in range(dim):
-                t = x[i, d] - x[j, d]
-                r2 += t * t
+            r2 = dist2(x, i, j)
             if r2 < best_r2:
                 best_r2 = r2
                 out[a] = j
@@ -235,7 +229,6 @@ def settling(x, kind, tau_b, rows, offsets, indices, dx, tau_max, out):
 @njit(parallel=True, cache=True)
 def near_water(x, kind, rows, offsets, indices, r2max, out):
     """``out[a]``: a fluid or TWP particle lies within sqrt(r2max) of rows[a]."""
-    dim = x.shape[1]
     for a in prange(rows.size):
         i = rows[a]
         hit = False
@@ -243,10 +236,7 @@ def near_water(x, kind, rows, offsets, indices, r2max, out):
             j = indices[k]
             if kind[j] > 1:
                 continue
-            r2 = 0.0
-            for d in range(dim):
-                t = x[i, d] - x[j, d]
-                r2 += t * t
+            r2 = dist2(x, i, j)
             if r2 < r2max:
                 hit = True
                 break
@@ -257,7 +247,6 @@ def near_water(x, kind, rows, offsets, indices, r2max, out):
 def nearest_of_kind(x, kind, gid, rows, offsets, indices, target, r2max, out):
     """``out[a]``: the nearest particle of kind ``target`` to rows[a] within sqrt(r2max) (ties: the lower
     global id, so every rank count picks the same), else -1."""
-    dim = x.shape[1]
     for a in prange(rows.size):
         i = rows[a]
         best = -1
@@ -266,10 +255,7 @@ def nearest_of_kind(x, kind, gid, rows, offsets, indices, target, r2max, out):
             j = indices[k]
             if kind[j] != target or j == i:
                 continue
-            r2 = 0.0
-            for d in range(dim):
-                t = x[i, d] - x[j, d]
-                r2 += t * t
+            r2 = dist2(x, i, j)
             if r2 < best_r2 - 1e-12 * r2max or (best >= 0 and abs(r2 - best_r2) <= 1e-12 * r2max
                                                 and gid[j] < gid[best]):
                 best, best_r2 = j, r2
