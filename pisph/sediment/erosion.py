@@ -171,13 +171,23 @@ class Erosion:
         rows, off = stepper.moving, stepper.nl.offsets[: stepper.n_moving + 1]
         on = np.full(rows.size, -1, np.int64)
         bed.settling(st.x, st.kind, tau, rows, off, stepper.nl.indices, self.dx, self.rho_w * self.w_s**2, on)
-        cand = rows[on >= 0]
-        if self.born_gid.size == 0:
-            return cand
-        pos = np.minimum(np.searchsorted(self.born_gid, st.gid[cand]), self.born_gid.size - 1)
-        known = self.born_gid[pos] == st.gid[cand]
-        moved = np.linalg.norm(st.x[cand] - self.born_x[pos], axis=1) >= self.dx
-        return cand[~known | moved]
+        cand, support = rows[on >= 0], on[on >= 0]
+        if self.born_gid.size:
+            pos = np.minimum(np.searchsorted(self.born_gid, st.gid[cand]), self.born_gid.size - 1)
+            known = self.born_gid[pos] == st.gid[cand]
+            moved = np.linalg.norm(st.x[cand] - self.born_x[pos], axis=1) >= self.dx
+            cand, support = cand[~known | moved], support[~known | moved]
+        # one deposit per column and step, on any rank count: the lowest TWP id wins a contested site
+        pairs = np.concatenate(self.domain.allgather(np.column_stack([st.gid[support], st.gid[cand]])))
+        order = np.lexsort((pairs[:, 1], pairs[:, 0]))
+        first = np.ones(order.size, bool)
+        first[1:] = pairs[order[1:], 0] != pairs[order[:-1], 0]
+        winners = np.isin(st.gid[cand], pairs[order[first], 1])
+        cand, support = cand[winners], support[winners]
+        # the deposit takes the site one spacing over its column: the bed stays a height field
+        st.x[cand] = st.x[support]
+        st.x[cand, -1] += self.dx
+        return cand
 
     def _remember(self, gid, x) -> None:
         order = np.argsort(np.concatenate([self.born_gid, gid]), kind="stable")
@@ -213,7 +223,7 @@ class Erosion:
         turns wall where water reaches it, and a buried particle within 2.4 D of a pile wall particle
         turns that one's dummy, so the water in the hole always sees a full pile."""
         dom, dx = self.domain, self.dx
-        dom.refresh(st, ("kind", "mass", "rho0", "rho", "u"))
+        dom.refresh(st, ("x", "kind", "mass", "rho0", "rho", "u"))  # x: deposits moved onto their column
         n, k = st.n_owned, st.kind
         pile = self._pile(st)
         cand = np.flatnonzero(kinds.mask(k[:n], kinds.SEDIMENT) | pile[:n])
