@@ -82,6 +82,17 @@ def _fluid_weight(x, mass, rho, kind, i, j, h_inv, wfac, r2max):
     return w(np.sqrt(r2), h_inv, wfac) * mass[j] / rho[j]
 
 
+@njit(inline="always", cache=True)
+def log_law_u_star(speed, zp, ks, nu, kappa):
+    """u* of the log law through |u_t| = speed at the height zp: u* = kappa speed / ln(zp/z0), z0 = k_s/30
+    (rough) or nu/(9 u*) (smooth, solved by fixed-point iteration)."""
+    u_star = kappa * speed / 10.0
+    for _ in range(30):
+        z0 = ks / 30.0 if ks > 0.0 else nu / (9.0 * u_star)
+        u_star = kappa * speed / np.log(max(zp / z0, 1.0 + 1e-9))
+    return u_star
+
+
 @njit(parallel=True, cache=True)
 def log_law_bed(x, u, mass, rho, kind, normal, rows, offsets, indices, h, wfac, nu, ks, rho0, kappa, u_wall,
                 tau_wall):
@@ -118,10 +129,7 @@ def log_law_bed(x, u, mass, rho, kind, normal, rows, offsets, indices, h, wfac, 
         speed = np.sqrt(speed)
         if speed <= 0.0 or zp <= 0.0:
             continue
-        u_star = kappa * speed / 10.0
-        for _ in range(30):
-            z0 = ks / 30.0 if ks > 0.0 else nu / (9.0 * u_star)
-            u_star = kappa * speed / np.log(max(zp / z0, 1.0 + 1e-9))
+        u_star = log_law_u_star(speed, zp, ks, nu, kappa)
         for d in range(dim - 1):
             tdir = ut[d] / speed
             u_wall[i, d] = ut[d] - u_star / kappa * tdir

@@ -6,6 +6,7 @@ neighbours are ``indices[offsets[a]:offsets[a+1]]``."""
 import numpy as np
 from numba import njit, prange
 
+from ..boundaries.walls import log_law_u_star
 from ..kernel import dist2, w
 from .threshold import dey_ratio
 
@@ -187,10 +188,7 @@ def erosion_criterion(x, kind, normal, u_bed, zp, rows, axis, radius, z_floor, r
         if shear_law == 0:
             tau_out[i] = rho_w * (kappa * ub) ** 2
         elif zp[i] > 0.0 and ub > 0.0:
-            u_star = kappa * ub / 10.0
-            for _ in range(30):
-                z0 = ks / 30.0 if ks > 0.0 else nu / (9.0 * u_star)
-                u_star = kappa * ub / np.log(max(zp[i] / z0, 1.0 + 1e-9))
+            u_star = log_law_u_star(ub, zp[i], ks, nu, kappa)
             tau_out[i] = rho_w * u_star * u_star
         r2 = 0.0
         for d in range(dim - 1):

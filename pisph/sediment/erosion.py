@@ -91,7 +91,6 @@ class Erosion:
         diameter = case.geometry.params.get("cylinder_diameter")
         self.pile_radius = 0.5 * diameter if self.dim == 3 and diameter is not None else None
         self.shear_law, self.slope_law = SHEAR_LAWS[sed.bed_shear], SLOPE_LAWS[sed.slope_correction]
-        self.events = 0  # erosion checks that converted something (this run)
         # where each TWP of this run was picked up (global ids, sorted): one settles only once it has
         # travelled a spacing, or every new TWP, which shields the interface under it, would settle back
         self.born_gid = np.zeros(0, np.int64)
@@ -157,7 +156,6 @@ class Erosion:
         self._relabel(st, fresh)
         st.extra["eroded"] = int(st.extra.get("eroded", 0)) + n_go
         st.extra["deposited"] = int(st.extra.get("deposited", 0)) + n_settle
-        self.events += 1
         return True
 
     def _settling(self, st, stepper, go) -> np.ndarray:
