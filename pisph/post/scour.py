@@ -80,11 +80,12 @@ def scour_report(run: Path, case) -> dict:
         axes, zb, _ = read_bed(maps[-1])
         from ..geometry.flume import cylinder_x
 
-        X = np.meshgrid(*axes, indexing="ij")[0]
+        X, Y = np.meshgrid(*axes, indexing="ij")
         depth = smoothed(-zb)
         summary["max_scour_cell_m"] = float(np.nanmax(-zb))
         summary["max_scour_upstream_m"] = float(np.nanmax(np.where(X < cylinder_x(case), depth, np.nan)))
         summary["max_scour_downstream_m"] = float(np.nanmax(np.where(X > cylinder_x(case), depth, np.nan)))
+        summary.update(deposits(X, Y, zb, case))
         bed_mesh(axes, zb, out / "bed_surface.vtu")
     exp = case.sediment.table1_experiment
     if exp is not None:
@@ -95,6 +96,25 @@ def scour_report(run: Path, case) -> dict:
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     _plots(out, s, maps, case, summary)
     return summary
+
+
+def deposits(X, Y, zb, case) -> dict:
+    """The highest deposit (bed over its initial level) anywhere, in the pile's shadow (one diameter behind
+    it, within a radius of the centreline) and on the centreline behind it (the cells either side of it):
+    where the paper's experiments found sediment deposited at first (sec. 4)."""
+    from ..geometry.flume import cylinder_x, cylinder_y
+
+    r = 0.5 * case.geometry.params["cylinder_diameter"]
+    xc, yc, dx = cylinder_x(case), cylinder_y(case), case.discretisation.dx
+    behind = (X > xc + r) & (X < xc + 3 * r)
+
+    def top(mask):
+        z = np.where(mask & np.isfinite(zb), zb, -np.inf)
+        return max(float(np.max(z)), 0.0) if z.size else 0.0
+
+    return {"max_deposit_m": top(np.ones(zb.shape, bool)),
+            "deposit_behind_pile_m": top(behind & (np.abs(Y - yc) < r)),
+            "deposit_rear_centreline_m": top(behind & (np.abs(Y - yc) < dx))}
 
 
 def _plots(out: Path, s, maps, case, summary) -> None:
@@ -122,17 +142,19 @@ def _plots(out: Path, s, maps, case, summary) -> None:
     gp = case.geometry.params
     from ..geometry.flume import cylinder_x, cylinder_y
 
+    # the bed's elevation on one diverging scale for all four: scour blue, deposition red (Fig. 17)
+    top = max([float(np.nanmax(np.abs(read_bed(p)[1]))) for p in pick] + [1e-3])
+    levels = np.linspace(-top, top, 21)
     for ax, p in zip(axs, pick, strict=True):
         axes, zb, t = read_bed(p)
-        levels = np.linspace(0, max(summary["max_scour_m"], 1e-3), 11)
-        cs = ax.contourf(axes[0], axes[1], -zb.T, levels=levels, cmap="viridis_r")
+        cs = ax.contourf(axes[0], axes[1], zb.T, levels=levels, cmap="RdBu_r")
         ax.add_patch(plt.Circle((cylinder_x(case), cylinder_y(case)), 0.5 * (gp["cylinder_diameter"] or 0),
                                 color="w", ec="k"))
         ax.set_aspect("equal")
         ax.set_title(f"t = {t:.2f} s", fontsize=9)
         ax.set_xlabel("x (m)")
     axs[0].set_ylabel("y (m)")
-    fig.colorbar(cs, ax=axs, label="scour depth (m)", shrink=0.8)
+    fig.colorbar(cs, ax=axs, label="bed elevation (m): < 0 scour, > 0 deposition", shrink=0.8)
     fig.savefig(out / "bed_map.png", dpi=110)
     plt.close(fig)
     axes, zb, t = read_bed(maps[-1])

@@ -206,8 +206,8 @@ def erosion_criterion(x, kind, normal, u_bed, zp, rows, axis, radius, z_floor, r
 @njit(parallel=True, cache=True)
 def settling(x, kind, tau_b, rows, offsets, indices, dx, tau_max, out):
     """``out[a]``: for a TWP row, the interface particle it settles on, else -1: the nearest one within
-    1.5 dx and at least dx/4 under it whose bed stress is under ``tau_max``, and whose column has room:
-    no interface particle within dx/2 of the site one spacing over it, where the TWP will sit."""
+    1.5 dx and at least dx/4 under it whose column has room and calm (``_site_ok``) for the site one spacing
+    over it, where the TWP will sit."""
     dim = x.shape[1]
     for a in prange(rows.size):
         i = rows[a]
@@ -220,13 +220,17 @@ def settling(x, kind, tau_b, rows, offsets, indices, dx, tau_max, out):
             if kind[j] != BED or tau_b[j] >= tau_max or x[i, dim - 1] - x[j, dim - 1] < 0.25 * dx:
                 continue
             r2 = dist2(x, i, j)
-            if r2 < best_r2 and _site_free(x, kind, offsets, indices, a, j, dx):
+            if r2 < best_r2 and _site_ok(x, kind, tau_b, offsets, indices, a, j, dx, tau_max):
                 best_r2 = r2
                 out[a] = j
 
 
 @njit(inline="always", cache=True)
-def _site_free(x, kind, offsets, indices, a, j, dx):
+def _site_ok(x, kind, tau_b, offsets, indices, a, j, dx, tau_max):
+    """The site over interface particle ``j`` (of TWP row ``a``) is free (no interface particle within
+    dx/2) and calm: every interface particle the TWP sees within 1.5 dx of it, ``j`` included, has its bed
+    stress under ``tau_max``. The support alone is not enough: at the bottom of a hole it is sheltered, and
+    a deposit refilling the hole met the surface's stress and was eroded again at once."""
     dim = x.shape[1]
     for k in range(offsets[a], offsets[a + 1]):
         m = indices[k]
@@ -236,7 +240,7 @@ def _site_free(x, kind, offsets, indices, a, j, dx):
         for d in range(dim):
             site = x[j, d] + (dx if d == dim - 1 else 0.0)
             r2 += (x[m, d] - site) ** 2
-        if r2 < 0.25 * dx * dx:
+        if r2 < 0.25 * dx * dx or (r2 < 2.25 * dx * dx and tau_b[m] >= tau_max):
             return False
     return True
 

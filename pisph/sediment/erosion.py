@@ -188,9 +188,12 @@ class Erosion:
         return cand
 
     def _remember(self, gid, x) -> None:
-        order = np.argsort(np.concatenate([self.born_gid, gid]), kind="stable")
-        self.born_gid = np.concatenate([self.born_gid, gid])[order]
-        self.born_x = np.concatenate([self.born_x, x])[order]
+        """Where the TWPs ``gid`` were picked up now; a re-eroded deposit's earlier pick-up is forgotten (a
+        stale one let it settle straight back: one particle eroded and redeposited on every check)."""
+        keep = ~np.isin(self.born_gid, gid)
+        order = np.argsort(np.concatenate([self.born_gid[keep], gid]), kind="stable")
+        self.born_gid = np.concatenate([self.born_gid[keep], gid])[order]
+        self.born_x = np.concatenate([self.born_x[keep], x])[order]
 
     def _to_bed(self, st, settle) -> None:
         """TWP -> interface particle where it is: the bed particle's mass and density again, at rest."""

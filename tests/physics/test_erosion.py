@@ -12,6 +12,7 @@ import pytest
 from pisph import kinds
 from pisph.neighbours import build
 from pisph.sediment import bed
+from pisph.sediment.erosion import Erosion
 from pisph.sediment.scour import make_grid, measure
 
 from .runs import simulation
@@ -171,3 +172,33 @@ def test_settling_kernel_both_sides():
 
     assert settles(dx, 5e-4) and not settles(dx, 2e-3)
     assert not settles(0.1 * dx, 5e-4) and not settles(dx, 5e-4, lateral=1.2 * dx)
+
+
+def test_settling_needs_a_calm_site():
+    """A deposit joins the bed beside its site: a TWP over a sheltered interface particle (the bottom of a
+    hole) does not settle while an interface particle beside the site, on the surface, is over tau_max
+    (it would be eroded again at once), and settles once that one is calm too."""
+    dx = 0.02
+
+    def settles(tau_beside):
+        # TWP 0 over the hole bottom 1; particle 2 on the surface, level with the site, a spacing off it
+        x = np.array([[0.0, 1.1 * dx], [0.0, 0.0], [dx, dx]])
+        kind = np.array([kinds.TURBID, kinds.BED, kinds.BED], np.int8)
+        out = np.full(1, -7, np.int64)
+        bed.settling(x, kind, np.array([0.0, 1e-4, tau_beside]), np.array([0]), np.array([0, 2]),
+                     np.array([1, 2]), dx, 1e-3, out)
+        return out[0] == 1
+
+    assert settles(5e-4) and not settles(2e-3)
+
+
+def test_a_re_eroded_deposit_forgets_its_first_pick_up():
+    """A deposit eroded again settles only after travelling a spacing from where it was picked up the
+    second time: its first pick-up, far away, is forgotten (kept, it let the particle settle straight back
+    on every check)."""
+    ero = Erosion.__new__(Erosion)
+    ero.born_gid, ero.born_x = np.zeros(0, np.int64), np.zeros((0, 2))
+    ero._remember(np.array([5, 3]), np.array([[0.0, 0.0], [1.0, 0.0]]))
+    ero._remember(np.array([5]), np.array([[2.0, 0.0]]))
+    assert ero.born_gid.tolist() == [3, 5]
+    assert ero.born_x[:, 0].tolist() == [1.0, 2.0]
