@@ -215,7 +215,8 @@ def main(argv: list[str] | None = None) -> int:
         if case.sediment is not None:
             _say(f"  scour.csv        scour depth (max, front, rear, sides), eroded volume at each output\n"
                  f"  bed/*.h5         the bed elevation map at each output\n"
-                 f"  pisph post {res.run_dir}   for the scour plots, the bed maps and the 3D bed (post/)")
+                 f"  pisph post {res.run_dir}   for the scour plots, the bed maps and the 3D bed (post/),\n"
+                 f"                   and the flow round the pile over the moving bed (post/flow/)")
     return 0
 
 

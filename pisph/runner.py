@@ -245,6 +245,27 @@ class Simulation:
             log.info("ranks: owned %s, ghosts %s; load imbalance %.3f", col(0), col(1), imb)
             log.info("time per rank: halo+migration %s s, PETSc %s s, step %s s", col(2), col(3), col(4))
 
+    def _write_performance(self, steps: int, wall: float, particle_steps: float) -> None:
+        """``performance.json``: the last run segment's throughput and where its time went (the slowest
+        rank's time in each part of the step), for ``pisph post``'s summary and for benchmarks."""
+        dom = self.domain
+        t = self.stepper.timings
+        names = sorted(t)
+        slowest = dom.allreduce_array(np.array([t[k] for k in names]), "max") if names else np.zeros(0)
+        if dom.rank != 0 or not self.write_output:
+            return
+        import json
+
+        from .io.atomic import atomic_write_text
+
+        parts = dict(zip(names, (float(v) for v in slowest), strict=True))
+        step_s = sum(parts.values())
+        ppe = parts.get("petsc_setup", 0.0) + parts.get("petsc_solve", 0.0) + parts.get("ppe_assembly", 0.0)
+        record = {"steps": steps, "wall_s": wall, "ranks": dom.size, "particle_steps": particle_steps,
+                  "particle_steps_per_s": particle_steps / max(wall, 1e-300),
+                  "ppe_share": ppe / step_s if step_s > 0 else math.nan, "step_parts_s": parts}
+        atomic_write_text(self.run_dir / "performance.json", json.dumps(record, indent=2) + "\n")
+
     # -- the loop -----------------------------------------------------------------------------------
     def run(self, max_steps: int | None = None) -> RunResult:
         with StopRequest() as stop:
@@ -295,4 +316,5 @@ class Simulation:
         log.info("finished: %d steps in %.2f s (%.3g Mparticle-steps/s); the wall guard put back %d "
                  "particle(s)", steps, wall, ps_total / max(wall, 1e-300) / 1e6,
                  dom.allreduce(self.stepper.kept_out))
+        self._write_performance(steps, wall, ps_total)
         return RunResult(self.run_dir, st, steps, wall, dict(self.stepper.timings), ps_total, stopped_by)

@@ -410,6 +410,8 @@ class ISPHStep:
             st.x[mv] = wk.x_n + 0.5 * dt * (wk.u_n + st.u[mv])
         else:  # MPS-style, first order
             st.x[mv] = wk.x_n + dt * st.u[mv]
+        if self.erosion is not None:
+            self.erosion.settling_drift(st, dt)
         moved = np.zeros(st.n)
         walls.keep_out(st.x, st.u, st.normal, st.kind, mv, mv_off, nl.indices, self.dx,
                        self.erosion is not None, moved)

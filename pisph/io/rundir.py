@@ -12,8 +12,8 @@ from .atomic import atomic_write_text
 
 #: what pisph itself puts in a run directory; ``--overwrite`` deletes these and nothing else
 PRODUCT_DIRS = ("snapshots", "checkpoints", "post", "bed")
-PRODUCT_PATTERNS = ("*.xdmf", "probes.csv", "balance.csv", "scour.csv", "run.log", "run.rank*.log",
-                    "case.toml", ".*.tmp")
+PRODUCT_PATTERNS = ("*.xdmf", "probes.csv", "balance.csv", "scour.csv", "performance.json", "run.log",
+                    "run.rank*.log", "case.toml", ".*.tmp")
 
 LOGGER_NAME = "pisph"
 LOG_FORMAT = "%(asctime)s %(levelname)s %(message)s"

@@ -129,9 +129,14 @@ def stagnation_wall(snap, fl: Flume) -> np.ndarray:
     return idx[np.argsort(x[idx, 2])]
 
 
-def bed_particles(snap, fl: Flume) -> np.ndarray:
+def bed_particles(snap, fl: Flume, moving: bool = False) -> np.ndarray:
+    """The bed's surface particles off the pile: walls and interface particles at z = 0, or, on a
+    ``moving`` (erodible) bed, every interface particle wherever the bed now is and the fixed bed's walls."""
     x, k = snap["x"], snap["kind"]
-    on = kinds.mask(k, (kinds.WALL, kinds.BED)) & (np.abs(x[:, 2]) < 1e-9) & (x[:, 1] > 0.5 * fl.dx) \
+    level = np.abs(x[:, 2]) < 1e-9
+    if moving:
+        level |= k == kinds.BED
+    on = kinds.mask(k, (kinds.WALL, kinds.BED)) & level & (x[:, 1] > 0.5 * fl.dx) \
         & (x[:, 1] < fl.width - 0.5 * fl.dx) & (x[:, 0] > fl.x_in) & (x[:, 0] < fl.x_out)
     if fl.cylinder:
         on &= np.hypot(x[:, 0] - fl.xc, x[:, 1] - fl.yc) > fl.R + 0.25 * fl.dx
@@ -147,9 +152,23 @@ def bed_shear(snap, fl: Flume, idx: np.ndarray) -> np.ndarray:
 
 
 def by_gid(gid: np.ndarray, wanted: np.ndarray) -> np.ndarray:
-    """Indices of the particles with global ids ``wanted`` (all present) in a snapshot's ``gid``."""
+    """Indices of the particles with global ids ``wanted`` in a snapshot's ``gid``; -1 for one that is
+    gone (an eroded bed particle carried out of the flume)."""
     order = np.argsort(gid, kind="stable")
-    return order[np.searchsorted(gid[order], wanted)]
+    pos = np.minimum(np.searchsorted(gid[order], wanted), max(gid.size - 1, 0))
+    found = gid[order][pos] == wanted if gid.size else np.zeros(wanted.size, bool)
+    return np.where(found, order[pos], -1)
+
+
+def _take(values: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    return np.where(idx >= 0, values[np.maximum(idx, 0)], np.nan)
+
+
+def bed_columns(x: np.ndarray, fl: Flume) -> np.ndarray:
+    """The lattice column (one key per dx x dx cell of the bed) of each point."""
+    ix = np.floor((x[:, 0] - fl.x_in) / fl.dx).astype(np.int64)
+    iy = np.floor(x[:, 1] / fl.dx).astype(np.int64)
+    return ix * (int(fl.width / fl.dx) + 4) + iy
 
 
 def _first_downstream_sign_change(xs: np.ndarray, u: np.ndarray) -> float:
@@ -163,7 +182,11 @@ def _first_downstream_sign_change(xs: np.ndarray, u: np.ndarray) -> float:
     return math.nan
 
 
-def cylinder_report(run: Path, fl: Flume, t_from: float) -> dict:
+def cylinder_report(run: Path, fl: Flume, t_from: float, out: Path | None = None,
+                    moving: bool = False) -> dict:
+    """The fixed-bed flow round the pile (the paper's Figs. 3-7 and 21) into ``out`` (RUN/post): gauges,
+    C_p, the bed shear map, the horseshoe vortex, vorticity slices; over a ``moving`` (erodible) bed the
+    same, the bed shear of each lattice column read from whichever interface particle is its surface."""
     files = snapshots(run, t_from)
     if not files:
         raise ValueError(f"{run}: no snapshot at t >= {t_from:g} s")
@@ -178,34 +201,49 @@ def cylinder_report(run: Path, fl: Flume, t_from: float) -> dict:
     wz = fl.dx * np.arange(1, max(2, int(0.5 * fl.depth / fl.dx)) + 1)
     WX, WZ = np.meshgrid(wx[wx < fl.x_out - 2 * fl.h], wz)
     wake_pts = np.column_stack([WX.ravel(), np.full(WX.size, fl.yc), WZ.ravel()])
-    series, cp_st, cp_bed, tau_sum, hs_u, face_w, wake_u = [], [], [], 0.0, [], [], []
+    series, cp_st, cp_bed, hs_u, face_w, wake_u = [], [], [], [], [], []
     first = read_snapshot(files[0])
     bed = bed_particles(first, fl)
     st_idx = stagnation_wall(first, fl)
     bed_line = bed[(np.abs(first["x"][bed, 1] - fl.yc) < 0.5 * fl.dx + 1e-9) & (first["x"][bed, 0] < fl.xc)]
     bed_line = bed_line[np.argsort(first["x"][bed_line, 0])]
     times = []
-    bed_gid, st_gid, line_gid = first["gid"][bed], first["gid"][st_idx], first["gid"][bed_line]
+    st_gid, line_gid = first["gid"][st_idx], first["gid"][bed_line]
+    # the bed shear map per lattice column: a moving bed's surface particles change from one snapshot to
+    # the next (on a fixed bed each column holds one, and this is its time average)
+    surface = bed_particles(first, fl, moving)
+    cols, pick = np.unique(bed_columns(first["x"][surface], fl), return_index=True)
+    col_xy = first["x"][surface[pick], :2]
+    tau_sum, tau_n = np.zeros(cols.size), np.zeros(cols.size, np.int64)
     for f in files:
         s = read_snapshot(f)
         # particles enter, leave and change ranks, so a snapshot's order is its own: walls by their ids
-        b, st_s, bl = (by_gid(s["gid"], g) for g in (bed_gid, st_gid, line_gid))
+        st_s, bl = (by_gid(s["gid"], g) for g in (st_gid, line_gid))
         eta = upstream_level(s, fl)
         times.append(s["t"])
         g = interpolate(s, fl, gpts)
         series.append(g[:, [0, 2]])
-        cp_st.append((s["p"][st_s] - fl.rho0 * fl.g * (eta - s["x"][st_s, 2])) / fl.dynamic)
-        cp_bed.append((s["p"][bl] - fl.rho0 * fl.g * eta) / fl.dynamic)
-        tau_sum = tau_sum + bed_shear(s, fl, b)
+        cp_st.append((_take(s["p"], st_s) - fl.rho0 * fl.g * (eta - _take(s["x"][:, 2], st_s))) / fl.dynamic)
+        cp_bed.append((_take(s["p"], bl) - fl.rho0 * fl.g * eta) / fl.dynamic)
+        b = bed_particles(s, fl, moving)
+        c, t = bed_columns(s["x"][b], fl), bed_shear(s, fl, b)
+        pos = np.minimum(np.searchsorted(cols, c), cols.size - 1)
+        ok = (cols[pos] == c) & np.isfinite(t)
+        np.add.at(tau_sum, pos[ok], t[ok])
+        np.add.at(tau_n, pos[ok], 1)
         hs_u.append(interpolate(s, fl, hs_pts, 0.05)[:, 0])
         face_w.append(interpolate(s, fl, face_pts, 0.05)[:, 2])
         wake_u.append(interpolate(s, fl, wake_pts)[:, 0])
     n = len(files)
-    tau = tau_sum / n
-    xb = first["x"][bed]
+    seen = tau_n > 0
+    tau, xb = tau_sum[seen] / tau_n[seen], col_xy[seen]
     r = np.hypot(xb[:, 0] - fl.xc, xb[:, 1] - fl.yc)
-    far = (xb[:, 0] > fl.x_in + 4 * fl.h) & (xb[:, 0] < fl.xc - fl.R - 1.0 * fl.D) \
-        & (np.abs(xb[:, 1] - fl.yc) < 0.5 * fl.D + 2 * fl.dx)
+    # the undisturbed bed: upstream, a diameter off the pile (half a diameter in a short flume)
+    for off in (1.0, 0.5):
+        far = (xb[:, 0] > fl.x_in + 4 * fl.h) & (xb[:, 0] < fl.xc - fl.R - off * fl.D) \
+            & (np.abs(xb[:, 1] - fl.yc) < 0.5 * fl.D + 2 * fl.dx)
+        if np.any(far):
+            break
     tau_inf = float(np.mean(tau[far])) if np.any(far) else math.nan
     amp = tau / tau_inf
     ring = r < fl.R + fl.D
@@ -231,8 +269,8 @@ def cylinder_report(run: Path, fl: Flume, t_from: float) -> dict:
         "max_shear_amplification": float(amp[k]), "max_shear_angle_deg": angle,
         "max_shear_r_over_D": float(r[k] / fl.D),
     }
-    out = run / "post"
-    out.mkdir(exist_ok=True)
+    out = out or run / "post"
+    out.mkdir(parents=True, exist_ok=True)
     # the time series: one row per snapshot, u and w of each gauge (named by x and z, cm)
     names = [f"{c}_x{x * 100:.0f}_z{z * 100:g}" for x, z in zip(gpts[:, 0], gpts[:, 2], strict=True)
              for c in ("u", "w")]
@@ -386,11 +424,12 @@ def report(run, t_from: float | None = None) -> dict:
     if case.geometry.type != "flume":
         raise ValueError(f"{run}: pisph post reports on flume and open_channel runs; this one is geometry "
                          f"type {case.geometry.type!r}")
-    if case.sediment is not None:  # the bed moves: the fixed-bed measurements do not apply
+    fl = flume(case)
+    if case.sediment is not None:  # the scour report, and the flow's beside it in post/flow/
         from .scour import scour_report
 
-        return scour_report(run, case)
-    fl = flume(case)
+        flow = cylinder_report(run, fl, t_from, run / "post" / "flow", moving=True) if fl.cylinder else None
+        return scour_report(run, case, flow)
     summary = cylinder_report(run, fl, t_from) if fl.cylinder else channel_report(run, fl, t_from)
     summary["flume"] = asdict(fl)
     return summary

@@ -57,7 +57,9 @@ def bed_mesh(axes, z_bed, path: Path) -> None:
     meshio.write(path, meshio.Mesh(pts, [("quad", quads[ok])], point_data={"scour_depth": depth}))
 
 
-def scour_report(run: Path, case) -> dict:
+def scour_report(run: Path, case, flow: dict | None = None) -> dict:
+    """Scour depth series, bed maps, the bed surface mesh and the summary (with ``flow``, the flow
+    report's summary, when there is one) into RUN/post/."""
     s = read_scour(run)
     maps = bed_maps(run)
     out = run / "post"
@@ -85,6 +87,7 @@ def scour_report(run: Path, case) -> dict:
         summary["max_scour_cell_m"] = float(np.nanmax(-zb))
         summary["max_scour_upstream_m"] = float(np.nanmax(np.where(X < cylinder_x(case), depth, np.nan)))
         summary["max_scour_downstream_m"] = float(np.nanmax(np.where(X > cylinder_x(case), depth, np.nan)))
+        summary.update(near_pile_depths(X, Y, zb, case))
         summary.update(deposits(X, Y, zb, case))
         bed_mesh(axes, zb, out / "bed_surface.vtu")
     exp = case.sediment.table1_experiment
@@ -93,9 +96,36 @@ def scour_report(run: Path, case) -> dict:
         summary["table1"] = {"experiment": exp, "h_m": h, "u_star": u_star, "measured_m": measured,
                              "paper_isph_m": isph, "pisph_m": d_max,
                              "pisph_vs_measured": d_max / measured - 1.0}
+    summary.update(performance(run))
+    if flow is not None:
+        summary["flow"] = flow
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     _plots(out, s, maps, case, summary)
     return summary
+
+
+def performance(run: Path) -> dict:
+    """The run's wall time, particle-steps per second and PPE share (its last segment, after a restart),
+    from ``performance.json``; nothing for a run that has not finished."""
+    path = run / "performance.json"
+    if not path.exists():
+        return {}
+    p = json.loads(path.read_text(encoding="utf-8"))
+    return {"wall_s": p["wall_s"], "ranks": p["ranks"], "particle_steps_per_s": p["particle_steps_per_s"],
+            "ppe_share": p["ppe_share"]}
+
+
+def near_pile_depths(X, Y, zb, case) -> dict:
+    """The mean scour depth of the bed within half a diameter of the pile, in its upstream and downstream
+    halves (deposits count negative). The deepest cell lies beside the pile (48-120 degrees from the front in
+    the demo) and changes halves from one output to the next; the mean says which half the hole is in."""
+    from ..geometry.flume import cylinder_x, cylinder_y
+
+    r = 0.5 * case.geometry.params["cylinder_diameter"]
+    xc, yc = cylinder_x(case), cylinder_y(case)
+    near = (np.hypot(X - xc, Y - yc) < 2 * r) & np.isfinite(zb)
+    mean = lambda m: float(np.mean(-zb[m])) if np.any(m) else math.nan  # noqa: E731
+    return {"mean_scour_upstream_m": mean(near & (X < xc)), "mean_scour_downstream_m": mean(near & (X > xc))}
 
 
 def deposits(X, Y, zb, case) -> dict:

@@ -11,6 +11,7 @@ from ..kernel import dist2, w
 from .threshold import dey_ratio
 
 BED = 4  # kinds.BED (numba sees literals)
+BED_DUMMY = 5
 
 
 @njit(cache=True)
@@ -227,20 +228,21 @@ def settling(x, kind, tau_b, rows, offsets, indices, dx, tau_max, out):
 
 @njit(inline="always", cache=True)
 def _site_ok(x, kind, tau_b, offsets, indices, a, j, dx, tau_max):
-    """The site over interface particle ``j`` (of TWP row ``a``) is free (no interface particle within
-    dx/2) and calm: every interface particle the TWP sees within 1.5 dx of it, ``j`` included, has its bed
-    stress under ``tau_max``. The support alone is not enough: at the bottom of a hole it is sheltered, and
-    a deposit refilling the hole met the surface's stress and was eroded again at once."""
+    """The site over interface particle ``j`` (of TWP row ``a``) is free (no bed particle within dx/2:
+    over an interface particle on a hole's wall lies the wall's next particle) and calm: every interface
+    particle the TWP sees within 1.5 dx of it, ``j`` included, has its bed stress under ``tau_max``. The
+    support alone is not enough: at the bottom of a hole it is sheltered, and a deposit refilling the
+    hole met the surface's stress and was eroded again at once."""
     dim = x.shape[1]
     for k in range(offsets[a], offsets[a + 1]):
         m = indices[k]
-        if kind[m] != BED:
+        if kind[m] != BED and kind[m] != BED_DUMMY:
             continue
         r2 = 0.0
         for d in range(dim):
             site = x[j, d] + (dx if d == dim - 1 else 0.0)
             r2 += (x[m, d] - site) ** 2
-        if r2 < 0.25 * dx * dx or (r2 < 2.25 * dx * dx and tau_b[m] >= tau_max):
+        if r2 < 0.25 * dx * dx or (kind[m] == BED and r2 < 2.25 * dx * dx and tau_b[m] >= tau_max):
             return False
     return True
 

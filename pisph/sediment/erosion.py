@@ -158,6 +158,14 @@ class Erosion:
         st.extra["deposited"] = int(st.extra.get("deposited", 0)) + n_settle
         return True
 
+    def settling_drift(self, st, dt: float) -> None:
+        """With deposition on, the grains of a TWP fall through the water at w_s: the TWP drifts down by
+        w_s dt a step (the slip of a drift-flux model). The paper's TWPs, which never settle, follow the
+        water, and so do they with deposition off."""
+        if self.sed.deposition:
+            twp = np.flatnonzero(st.kind[: st.n_owned] == kinds.TURBID)
+            st.x[twp, -1] -= self.w_s * dt
+
     def _settling(self, st, stepper, go) -> np.ndarray:
         """Owned TWPs that settle now (``sediment.deposition``): on an interface particle within 1.5 D
         under them, not eroding, whose bed shear velocity is under the settling velocity w_s, the flow

@@ -28,6 +28,10 @@ CASES = {
     # an erodible bed: interface particles turn TWP (with the water's velocity, so that a layer goes
     # every step and the relabelling crosses the rank boundary at each), the same ones on any rank count
     "erosion_2d": ("erosion_channel_2d", ['sediment.twp_velocity="interpolated"']),
+    # and back: TWPs that settle (grains falling at 5 cm/s), on the same sites, one per column, on any
+    # rank count (100 steps: a TWP settles once it has travelled a spacing)
+    "deposition_2d": ("erosion_channel_2d", ['sediment.twp_velocity="interpolated"',
+                                             "sediment.deposition=true", "sediment.settling_velocity=0.05"]),
     # a 3D vortex, periodic on all three axes; no shifting: with shifting the Taylor-Green lattice is
     # chaotic (a 1e-14 change grows to 1e-3 in 15 steps in serial too), which no rank split can match
     "periodic_3d": ("taylor_green_2d", ["case.dim=3", "physics.gravity=[0.0, 0.0, 0.0]",
@@ -44,7 +48,7 @@ def run(name, extra, tmp, parallel):
                      overrides=[f"output.dir={tmp + '/' + tag!r}", "solver.rtol=1e-12", "solver.atol=1e-14",
                                 *extra])
     sim = Simulation(case, overwrite=True, quiet=True, write_output=False, parallel=parallel)
-    for _ in range(STEPS * (2 if name == "flume_2d" else 1)):
+    for _ in range(STEPS * (2 if name in ("flume_2d", "deposition_2d") else 1)):
         sim.stepper.step(sim.state)
     return sim
 
@@ -76,9 +80,10 @@ def test_same_result_on_any_rank_count(name, shared_tmp):
     np.testing.assert_array_equal(dist["gid"], serial["gid"])  # every particle once, none lost
     for k in EXACT:
         np.testing.assert_array_equal(dist[k], serial[k], err_msg=k)
-    if name == "erosion_2d":
-        eroded = par.state.extra["eroded"]
-        assert eroded >= 40 and np.count_nonzero(dist["kind"] == 1) == eroded, eroded
+    if name in ("erosion_2d", "deposition_2d"):
+        eroded, deposited = par.state.extra["eroded"], par.state.extra.get("deposited", 0)
+        assert eroded >= 40 and np.count_nonzero(dist["kind"] == 1) == eroded - deposited, eroded
+        assert (deposited >= 10) == (name == "deposition_2d"), deposited
     lengths = par.domain.hi - par.domain.lo
     for k in FIELDS:
         diff = dist[k] - serial[k]
