@@ -2,9 +2,10 @@
 PPE source. The hydrostatic tank is the first stress test of issue "Fast and accurate, shown"; this is
 its short version (the long 20 000-step run takes --t-end 40).
 
-    .venv/bin/python benchmarks/stability.py [--case cases/hydrostatic_2d.toml] [--t-end 4]
+    .venv/bin/python benchmarks/stability.py [--case cases/hydrostatic_2d.toml] [--t-end 4] [--quick]
+                                             [--out DIR]
 
-Writes benchmarks/results/stability.json and stability.png (one line per source).
+Writes DIR/stability.json and stability.png (one line per source; DIR: benchmarks/results).
 """
 
 from __future__ import annotations
@@ -64,16 +65,19 @@ def main() -> None:
     ap.add_argument("--case", default="cases/hydrostatic_2d.toml")
     ap.add_argument("--t-end", type=float, default=4.0)
     ap.add_argument("--sources", default=",".join(SOURCES))
+    ap.add_argument("--quick", action="store_true", help="0.1 s of two sources, for a smoke test")
+    ap.add_argument("--out", type=Path, default=OUT)
     a = ap.parse_args()
-    results = [run(a.case, s, a.t_end) for s in a.sources.split(",")]
-    OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "stability.json").write_text(json.dumps(results))
+    t_end, sources = (0.1, "hs_ecs,hs") if a.quick else (a.t_end, a.sources)
+    results = [run(a.case, s, t_end) for s in sources.split(",")]
+    a.out.mkdir(parents=True, exist_ok=True)
+    (a.out / "stability.json").write_text(json.dumps(results))
     for r in results:
         end = "ok" if r["failure"] is None else f"STOPPED: {r['failure'][:90]}"
         if r["t"]:
             print(f"{r['source']:18s} t = {r['t'][-1]:.2f} s  KE/(M g H) {r['ke_rel'][-1]:.2e}  "
                   f"p error {100 * np.mean(r['p_err'][-50:]):.2f} %  drift {r['drift_dx'][-1]:.2f} dx  {end}")
-    _plot(results, OUT / "stability.png")
+    _plot(results, a.out / "stability.png")
 
 
 def _plot(results, path):

@@ -4,7 +4,7 @@ Cases: the 2D dam break of cases/dam_break_2d.toml at dx = 0.03 m run to t = 0.6
 dam_break_2d comparison point of ../shared/PEERS.md), and a 3D hydrostatic tank of about 58 000
 particles for a fixed number of steps. Writes benchmarks/results/throughput.json and throughput.png.
 
-    .venv/bin/python benchmarks/throughput.py [--steps-3d 20] [--quick]
+    .venv/bin/python benchmarks/throughput.py [--steps-3d 20] [--quick] [--out DIR]
 """
 
 from __future__ import annotations
@@ -82,6 +82,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="coarse, for a smoke test of the script")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="case override for both runs, e.g. --set solver.pc_reuse=1")
+    ap.add_argument("--out", type=Path, default=OUT)
     a = ap.parse_args()
     dam = (["discretisation.dx=0.05"] if a.quick else []) + a.set
     small = ["geometry.length=0.4", "geometry.width=0.4", "geometry.water_depth=0.3"]
@@ -91,9 +92,9 @@ def main() -> None:
                measure("cases/hydrostatic_3d.toml", tank, a.steps_3d)]
     meta = {"machine": platform.node(), "python": platform.python_version(), "numba_threads": _threads(),
             "date": time.strftime("%Y-%m-%d %H:%M:%S")}
-    OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "throughput.json").write_text(json.dumps({"meta": meta, "results": results}, indent=2))
-    plot(results, OUT / "throughput.png")
+    a.out.mkdir(parents=True, exist_ok=True)
+    (a.out / "throughput.json").write_text(json.dumps({"meta": meta, "results": results}, indent=2))
+    plot(results, a.out / "throughput.png")
     for r in results:
         sh = " ".join(f"{k} {100 * v:.0f}%" for k, v in r["phase_share"].items())
         print(f"{r['case']}: {r['particles']} particles, {r['steps']} steps, {r['wall_s']:.2f} s, "
