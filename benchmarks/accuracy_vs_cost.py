@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from pisph import kinds
+from pisph.analytic import poiseuille_startup
 from pisph.case import load_case
 from pisph.diagnostics import SimulationError
 from pisph.runner import Simulation
@@ -69,16 +70,6 @@ def _reference(name: str) -> np.ndarray:
     return np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]])
 
 
-def _poiseuille(y, t, H, F, nu, terms=60):
-    """Morris, Fox & Zhu (1997) eq. (21)."""
-    u = F / (2 * nu) * y * (H - y)
-    for k in range(terms):
-        m = 2 * k + 1
-        u -= 4 * F * H * H / (nu * np.pi**3 * m**3) * np.sin(np.pi * y * m / H) * np.exp(
-            -(m * m) * np.pi**2 * nu * t / H**2)
-    return u
-
-
 def observer(name: str, sim):
     """(observe after each step, final error) for the case ``name``."""
     st, case = sim.state, sim.case
@@ -98,7 +89,7 @@ def observer(name: str, sim):
 
         def observe():
             if st.t > min(0.1, 0.5 * case.time.t_end):
-                ue = _poiseuille(st.x[fl, 1], st.t, H, F, nu)
+                ue = poiseuille_startup(st.x[fl, 1], st.t, H, F, nu)
                 worst[0] = max(worst[0], float(np.sqrt(np.mean((st.u[fl, 0] - ue) ** 2) / np.mean(ue**2))))
         return observe, lambda: worst[0]
     if name == "hydrostatic_2d":

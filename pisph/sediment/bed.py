@@ -11,7 +11,6 @@ from ..kernel import dist2, w
 from .threshold import dey_ratio
 
 BED = 4  # kinds.BED (numba sees literals)
-BED_DUMMY = 5
 
 
 @njit(cache=True)
@@ -221,22 +220,23 @@ def settling(x, kind, tau_b, rows, offsets, indices, dx, tau_max, out):
             if kind[j] != BED or tau_b[j] >= tau_max or x[i, dim - 1] - x[j, dim - 1] < 0.25 * dx:
                 continue
             r2 = dist2(x, i, j)
-            if r2 < best_r2 and _site_ok(x, kind, tau_b, offsets, indices, a, j, dx, tau_max):
+            if r2 < best_r2 and _site_ok(x, kind, tau_b, offsets, indices, a, i, j, dx, tau_max):
                 best_r2 = r2
                 out[a] = j
 
 
 @njit(inline="always", cache=True)
-def _site_ok(x, kind, tau_b, offsets, indices, a, j, dx, tau_max):
-    """The site over interface particle ``j`` (of TWP row ``a``) is free (no bed particle within dx/2:
-    over an interface particle on a hole's wall lies the wall's next particle) and calm: every interface
-    particle the TWP sees within 1.5 dx of it, ``j`` included, has its bed stress under ``tau_max``. The
-    support alone is not enough: at the bottom of a hole it is sheltered, and a deposit refilling the
-    hole met the surface's stress and was eroded again at once."""
+def _site_ok(x, kind, tau_b, offsets, indices, a, i, j, dx, tau_max):
+    """The site over interface particle ``j`` (of TWP ``i``, row ``a``) is free, no particle but ``i``
+    within dx/2 (over an interface particle on a hole's wall lies the wall's next particle; a deposit on
+    another TWP buried it, cut off from the water, and it fell through the dormant bed), and calm: every
+    interface particle the TWP sees within 1.5 dx of it, ``j`` included, has its bed stress under
+    ``tau_max``. The support alone is not enough: at the bottom of a hole it is sheltered, and a deposit
+    refilling the hole met the surface's stress and was eroded again at once."""
     dim = x.shape[1]
     for k in range(offsets[a], offsets[a + 1]):
         m = indices[k]
-        if kind[m] != BED and kind[m] != BED_DUMMY:
+        if m == i:
             continue
         r2 = 0.0
         for d in range(dim):

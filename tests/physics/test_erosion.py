@@ -192,6 +192,24 @@ def test_settling_needs_a_calm_site():
     assert settles(5e-4) and not settles(2e-3)
 
 
+def test_settling_never_buries_water():
+    """A site held by another particle is not free: a deposit on water or a TWP would bury it in the bed,
+    on a wall it would overlap the pile; a particle a spacing off the site does not matter."""
+    dx = 0.02
+
+    def settles(other, off=0.0):
+        # TWP 0 over bed particle 1, particle 2 of kind ``other`` on the site one spacing over 1 (or off it)
+        x = np.array([[0.3 * dx, 1.2 * dx], [0.0, 0.0], [off, 1.05 * dx]])
+        kind = np.array([kinds.TURBID, kinds.BED, other], np.int8)
+        out = np.full(1, -7, np.int64)
+        bed.settling(x, kind, np.array([0.0, 1e-4, 0.0]), np.array([0]), np.array([0, 2]), np.array([1, 2]),
+                     dx, 1e-3, out)
+        return out[0] == 1
+
+    assert not settles(kinds.FLUID) and not settles(kinds.TURBID) and not settles(kinds.WALL)
+    assert settles(kinds.FLUID, off=-dx)
+
+
 def test_a_re_eroded_deposit_forgets_its_first_pick_up():
     """A deposit eroded again settles only after travelling a spacing from where it was picked up the
     second time: its first pick-up, far away, is forgotten (kept, it let the particle settle straight back

@@ -8,6 +8,8 @@ loudly as soon as the gap closes, so the marker cannot go stale).
 import numpy as np
 import pytest
 
+from pisph.analytic import poiseuille_startup
+
 from .runs import fluid, read_curve, simulation
 
 G = 9.81
@@ -104,16 +106,6 @@ def test_martin_moyce_front(tmp_path):
     assert np.max(np.abs(rel)) < 0.20, rel
 
 
-def poiseuille_series(y, t, H, F, nu, terms=60):
-    """Morris, Fox & Zhu (1997) eq. (21): start-up of plane Poiseuille flow."""
-    u = F / (2 * nu) * y * (H - y)
-    for k in range(terms):
-        m = 2 * k + 1
-        u -= 4 * F * H * H / (nu * np.pi**3 * m**3) * np.sin(np.pi * y * m / H) * np.exp(
-            -(m * m) * np.pi**2 * nu * t / H**2)
-    return u
-
-
 def test_poiseuille(tmp_path):
     """Transient within 5 % (relative L2, t > 0.1 s) of the series, steady profile within 3 %."""
     sim = simulation("poiseuille_2d", tmp_path)
@@ -123,7 +115,7 @@ def test_poiseuille(tmp_path):
     worst = 0.0
     while st.t < case.time.t_end - 1e-12:
         sim.stepper.step(st)
-        ue = poiseuille_series(st.x[fl, 1], st.t, H, F, nu)
+        ue = poiseuille_startup(st.x[fl, 1], st.t, H, F, nu)
         err = np.sqrt(np.mean((st.u[fl, 0] - ue) ** 2) / np.mean(ue**2))
         if st.t > 0.1:
             worst = max(worst, err)
@@ -161,7 +153,7 @@ def test_open_channel_start_up(tmp_path):
     worst, w_max = 0.0, 0.0
     while st.t < case.time.t_end - 1e-12:
         sim.stepper.step(st)
-        ue = poiseuille_series(st.x[fl, 1], st.t, 2 * H, F, nu)
+        ue = poiseuille_startup(st.x[fl, 1], st.t, 2 * H, F, nu)
         if st.t > 0.1:
             worst = max(worst, float(np.sqrt(np.mean((st.u[fl, 0] - ue) ** 2) / np.mean(ue**2))))
             w_max = max(w_max, float(np.abs(st.u[fl, 1]).max()) / (F * H * H / (2 * nu)))
