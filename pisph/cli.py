@@ -6,6 +6,7 @@ Exit codes: 0 success, 2 bad input (case file, run directory), 3 the run stopped
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 
@@ -41,6 +42,9 @@ def _parser() -> argparse.ArgumentParser:
     post.add_argument("run_dir")
     post.add_argument("--from", dest="t_from", type=float, default=None, metavar="T",
                       help="start of the time averages, s (default: half of t_end)")
+    post.add_argument("--bed-times", type=_times, default=None, metavar="T1,T2,...",
+                      help="times of the bed-elevation maps of a scour run, s (default: a quarter, half, "
+                      "three quarters and the end of the run; each the nearest output)")
     job = sub.add_parser("job", help="write a SLURM batch script for a case, its resources checked against "
                          "an estimate of its memory and run time")
     job.add_argument("case", help="TOML case file")
@@ -94,18 +98,48 @@ def _job(args) -> int:
     return 0
 
 
+def _times(text: str) -> list[float]:
+    try:
+        times = [float(t) for t in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected times in s separated by commas, got {text!r}") from None
+    if not times or any(not math.isfinite(t) or t < 0 for t in times):
+        raise argparse.ArgumentTypeError(f"times must be finite and >= 0, got {text!r}")
+    return times
+
+
+#: the scour summary's headline, as the table ``pisph post`` prints: (key, label, format)
+SCOUR_TABLE = (("max_scour_m", "max scour depth (3 x 3 mean)", "{:.3f} m"),
+               ("max_scour_cell_m", "deepest cell", "{:.3f} m"),
+               ("time_to_90pct_s", "time to 90 % of the max", "{:.2f} s"),
+               ("net_eroded_volume_m3", "eroded volume (net of deposits)", "{:.4f} m^3"),
+               ("max_deposit_m", "highest deposit", "{:.3f} m"),
+               ("particle_steps_per_s", "particle-steps per second", "{:.3g}"),
+               ("ppe_share", "PPE share of the step", "{:.0%}"))
+
+
 def _post(args) -> int:
     import json
 
     from .post.flume import report
 
     try:
-        summary = report(args.run_dir, args.t_from)
+        summary = report(args.run_dir, args.t_from, args.bed_times)
     except (FileNotFoundError, ValueError, CaseError) as e:
         _say(f"pisph: error: {e}", file=sys.stderr)
         return 2
     summary.pop("flume", None)
-    _say(json.dumps(summary, indent=2))
+    if "max_scour_m" in summary:
+        rows = [(label, fmt.format(summary[k])) for k, label, fmt in SCOUR_TABLE if k in summary]
+        if "table1" in summary:
+            t1 = summary["table1"]
+            rows.append((f"Table 1 exp. {t1['experiment']}: measured / paper's ISPH",
+                         f"{t1['measured_m']:.3f} / {t1['paper_isph_m']:.3f} m "
+                         f"(pisph {t1['pisph_vs_measured']:+.0%})"))
+        width = max(len(r[0]) for r in rows)
+        _say("\n".join(f"  {label:<{width}}  {value}" for label, value in rows))
+    else:
+        _say(json.dumps(summary, indent=2))
     _say(f"pisph: report in {args.run_dir}/post/ (summary.json, *.csv, *.png)")
     return 0
 

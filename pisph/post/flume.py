@@ -409,10 +409,11 @@ def channel_summary(data: np.ndarray, fl: Flume, t_from: float) -> dict:
     }
 
 
-def report(run, t_from: float | None = None) -> dict:
-    """``pisph post RUN``: the cylinder report, the channel report for a flume without a cylinder, or the
-    precursor's profile table for a periodic open channel. ``t_from``: start of the time averages
-    (default: the second half of the run)."""
+def report(run, t_from: float | None = None, bed_times: list[float] | None = None) -> dict:
+    """``pisph post RUN``: the cylinder report, the channel report for a flume without a cylinder, the
+    scour report (and the flow's) for an erodible bed, or the precursor's profile table for a periodic
+    open channel. ``t_from``: start of the time averages (default: the second half of the run);
+    ``bed_times``: when to map the bed of a scour run (default: at 1/4, 1/2, 3/4 and the end)."""
     run = Path(run)
     case = load_case(run / "case.toml")
     if t_from is None:
@@ -429,7 +430,7 @@ def report(run, t_from: float | None = None) -> dict:
         from .scour import scour_report
 
         flow = cylinder_report(run, fl, t_from, run / "post" / "flow", moving=True) if fl.cylinder else None
-        return scour_report(run, case, flow)
+        return scour_report(run, case, flow, bed_times)
     summary = cylinder_report(run, fl, t_from) if fl.cylinder else channel_report(run, fl, t_from)
     summary["flume"] = asdict(fl)
     return summary

@@ -57,9 +57,9 @@ def bed_mesh(axes, z_bed, path: Path) -> None:
     meshio.write(path, meshio.Mesh(pts, [("quad", quads[ok])], point_data={"scour_depth": depth}))
 
 
-def scour_report(run: Path, case, flow: dict | None = None) -> dict:
-    """Scour depth series, bed maps, the bed surface mesh and the summary (with ``flow``, the flow
-    report's summary, when there is one) into RUN/post/."""
+def scour_report(run: Path, case, flow: dict | None = None, bed_times: list[float] | None = None) -> dict:
+    """Scour depth series, bed maps (at the outputs nearest ``bed_times``), the bed surface mesh and the
+    summary (with ``flow``, the flow report's summary, when there is one) into RUN/post/."""
     s = read_scour(run)
     maps = bed_maps(run)
     out = run / "post"
@@ -100,8 +100,18 @@ def scour_report(run: Path, case, flow: dict | None = None) -> dict:
     if flow is not None:
         summary["flow"] = flow
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-    _plots(out, s, maps, case, summary)
+    _plots(out, s, pick_maps(maps, bed_times), case, summary, maps[-1] if maps else None)
     return summary
+
+
+def pick_maps(maps: list[Path], times: list[float] | None) -> list[Path]:
+    """The bed maps nearest ``times`` (in their order), or four from a quarter of the run to its end."""
+    if not maps:
+        return []
+    if times is None:
+        return [maps[int(round(f * (len(maps) - 1)))] for f in (0.25, 0.5, 0.75, 1.0)]
+    written = np.array([read_bed(p)[2] for p in maps])
+    return [maps[int(np.argmin(np.abs(written - t)))] for t in times]
 
 
 def performance(run: Path) -> dict:
@@ -147,7 +157,7 @@ def deposits(X, Y, zb, case) -> dict:
             "deposit_rear_centreline_m": top(behind & (np.abs(Y - yc) < dx))}
 
 
-def _plots(out: Path, s, maps, case, summary) -> None:
+def _plots(out: Path, s, pick, case, summary, last) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -165,10 +175,10 @@ def _plots(out: Path, s, maps, case, summary) -> None:
     fig.tight_layout()
     fig.savefig(out / "scour_depth.png", dpi=110)
     plt.close(fig)
-    if not maps or case.dim != 3:
+    if not pick or case.dim != 3:
         return
-    pick = [maps[int(round(f * (len(maps) - 1)))] for f in (0.25, 0.5, 0.75, 1.0)]
-    fig, axs = plt.subplots(1, 4, figsize=(13, 3.4), sharey=True)
+    fig, axs = plt.subplots(1, len(pick), figsize=(3.25 * len(pick) + 0.5, 3.4), sharey=True, squeeze=False)
+    axs = axs[0]
     gp = case.geometry.params
     from ..geometry.flume import cylinder_x, cylinder_y
 
@@ -187,7 +197,7 @@ def _plots(out: Path, s, maps, case, summary) -> None:
     fig.colorbar(cs, ax=axs, label="bed elevation (m): < 0 scour, > 0 deposition", shrink=0.8)
     fig.savefig(out / "bed_map.png", dpi=110)
     plt.close(fig)
-    axes, zb, t = read_bed(maps[-1])
+    axes, zb, t = read_bed(last)
     X, Y = np.meshgrid(*axes, indexing="ij")
     fig = plt.figure(figsize=(6, 4.5))
     ax = fig.add_subplot(projection="3d")

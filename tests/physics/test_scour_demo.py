@@ -114,3 +114,15 @@ def test_summary_reports_the_run_speed(demo):
     logged = float(re.search(r"\(([\d.e+-]+) Mparticle-steps/s\)", line).group(1))
     assert summary["particle_steps_per_s"] / 1e6 == pytest.approx(logged, rel=5e-3)
     assert summary["ranks"] == 2 and 0.0 < summary["ppe_share"] < 1.0
+
+
+def test_bed_maps_at_chosen_times(demo):
+    """``pisph post --bed-times``: the outputs nearest the times asked for, in their order."""
+    from pisph.post.scour import pick_maps
+
+    run, _ = demo
+    maps = bed_maps(run)
+    written = [read_bed(p)[2] for p in maps]
+    picked = [read_bed(p)[2] for p in pick_maps(maps, [5.2, 1.0, 99.0])]
+    assert picked[0] == pytest.approx(5.0, abs=0.26) and picked[1] == pytest.approx(1.0, abs=0.26)
+    assert picked[2] == written[-1]

@@ -124,3 +124,13 @@ def test_export_vtu_round_trips_the_snapshots(tmp_path):
     assert (run / "vtu" / "particles.pvd").read_text().count("<DataSet") == len(snaps)
     assert cli("export", str(run), "--vtu", cwd=tmp_path).returncode == 2  # never silently replaced
     assert cli("export", str(run), "--vtu", "--overwrite", cwd=tmp_path).returncode == 0
+
+
+@pytest.mark.parametrize("times", ["1,x", "-1", "nan", ""])
+def test_post_refuses_bad_bed_times(times, capsys):
+    """``pisph post --bed-times`` takes finite times >= 0, or stops with a message saying so (exit 2)."""
+    from pisph.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["post", "runs/none", "--bed-times", times])
+    assert e.value.code == 2 and "--bed-times" in capsys.readouterr().err
