@@ -31,6 +31,7 @@ from pisph import kinds
 from pisph.analytic import poiseuille_startup
 from pisph.case import load_case
 from pisph.diagnostics import SimulationError
+from pisph.linalg import SolverError
 from pisph.runner import Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -129,14 +130,14 @@ def run(name: str, dx: float, overrides: list[str], t_end: float | None) -> dict
         t0 = time.perf_counter()
         try:
             info = sim.stepper.step(st)
-        except SimulationError as e:
+        except (SimulationError, SolverError) as e:
             failure = str(e)[:200]
             break
-        if steps:  # the first step (numba's cache load, PETSc's start) stays out of the figure
+        if steps:  # the first step (numba's cache load, PETSc's start) stays out of the figures
             wall += time.perf_counter() - t0
+            ps += st.n_owned
         steps += 1
         its += info.iterations
-        ps += st.n_owned
         observe()
     return {"dx": dx, "particles": int(st.n_owned), "steps": steps, "wall_s": wall,
             "particle_steps_per_s": ps / max(wall, 1e-300), "mean_ppe_iterations": its / max(steps, 1),
@@ -164,7 +165,8 @@ def pareto(results: dict[str, list[dict]]) -> dict:
               if r["failure"] is None]
     dominated = {}
     for r in results[DEFAULT]:
-        if r["failure"] is not None:
+        if r["failure"] is not None or not math.isfinite(r["error"]):
+            dominated[str(r["dx"])] = ["(the default stopped: no error)"]
             continue
         by = sorted({s for s, w, e in points
                      if s != DEFAULT and w < MARGIN * r["wall_s"] and e < MARGIN * r["error"]})

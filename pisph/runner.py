@@ -316,5 +316,6 @@ class Simulation:
         log.info("finished: %d steps in %.2f s (%.3g Mparticle-steps/s); the wall guard put back %d "
                  "particle(s)", steps, wall, ps_total / max(wall, 1e-300) / 1e6,
                  dom.allreduce(self.stepper.kept_out))
-        self._write_performance(steps, wall, ps_total)
+        if steps:  # a restart that had nothing left to do keeps the record of the segment that did
+            self._write_performance(steps, wall, ps_total)
         return RunResult(self.run_dir, st, steps, wall, dict(self.stepper.timings), ps_total, stopped_by)

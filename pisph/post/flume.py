@@ -11,6 +11,7 @@ with eta the free-surface level measured upstream, next to the inlet, and U the 
 from __future__ import annotations
 
 import json
+import logging
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -23,6 +24,8 @@ from ..case import load_case
 from ..geometry.flume import cylinder_x, cylinder_y
 from ..io.snapshots import SNAP_DIR, read_snapshot
 from .interpolate import shepard, water
+
+log = logging.getLogger("pisph")
 
 #: the paper's gauge heights (Fig. 3-4), m above the bed; those below one spacing are left out
 GAUGE_HEIGHTS = (0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
@@ -154,10 +157,11 @@ def bed_shear(snap, fl: Flume, idx: np.ndarray) -> np.ndarray:
 def by_gid(gid: np.ndarray, wanted: np.ndarray) -> np.ndarray:
     """Indices of the particles with global ids ``wanted`` in a snapshot's ``gid``; -1 for one that is
     gone (an eroded bed particle carried out of the flume)."""
+    if gid.size == 0:
+        return np.full(wanted.size, -1, np.int64)
     order = np.argsort(gid, kind="stable")
-    pos = np.minimum(np.searchsorted(gid[order], wanted), max(gid.size - 1, 0))
-    found = gid[order][pos] == wanted if gid.size else np.zeros(wanted.size, bool)
-    return np.where(found, order[pos], -1)
+    pos = np.minimum(np.searchsorted(gid[order], wanted), gid.size - 1)
+    return np.where(gid[order][pos] == wanted, order[pos], -1)
 
 
 def _take(values: np.ndarray, idx: np.ndarray) -> np.ndarray:
@@ -165,10 +169,17 @@ def _take(values: np.ndarray, idx: np.ndarray) -> np.ndarray:
 
 
 def bed_columns(x: np.ndarray, fl: Flume) -> np.ndarray:
-    """The lattice column (one key per dx x dx cell of the bed) of each point."""
-    ix = np.floor((x[:, 0] - fl.x_in) / fl.dx).astype(np.int64)
-    iy = np.floor(x[:, 1] / fl.dx).astype(np.int64)
+    """The lattice column (one key per dx x dx cell of the bed) of each point; a quarter spacing of slack,
+    for particles on the lattice's nodes (y = j dx) or on its cells' centres alike."""
+    ix = np.floor((x[:, 0] - fl.x_in) / fl.dx + 0.25).astype(np.int64)
+    iy = np.floor(x[:, 1] / fl.dx + 0.25).astype(np.int64)
     return ix * (int(fl.width / fl.dx) + 4) + iy
+
+
+def _bed_keys(snap, idx: np.ndarray, fl: Flume, moving: bool) -> np.ndarray:
+    """What the bed shear map averages over: the lattice column on a moving bed (its surface particle
+    changes), each particle itself (its global id) on a fixed one, where rings round the pile share cells."""
+    return bed_columns(snap["x"][idx], fl) if moving else snap["gid"][idx]
 
 
 def _first_downstream_sign_change(xs: np.ndarray, u: np.ndarray) -> float:
@@ -209,10 +220,9 @@ def cylinder_report(run: Path, fl: Flume, t_from: float, out: Path | None = None
     bed_line = bed_line[np.argsort(first["x"][bed_line, 0])]
     times = []
     st_gid, line_gid = first["gid"][st_idx], first["gid"][bed_line]
-    # the bed shear map per lattice column: a moving bed's surface particles change from one snapshot to
-    # the next (on a fixed bed each column holds one, and this is its time average)
+    # the time-averaged bed shear map, per lattice column over a moving bed, per particle over a fixed one
     surface = bed_particles(first, fl, moving)
-    cols, pick = np.unique(bed_columns(first["x"][surface], fl), return_index=True)
+    cols, pick = np.unique(_bed_keys(first, surface, fl, moving), return_index=True)
     col_xy = first["x"][surface[pick], :2]
     tau_sum, tau_n = np.zeros(cols.size), np.zeros(cols.size, np.int64)
     for f in files:
@@ -226,7 +236,7 @@ def cylinder_report(run: Path, fl: Flume, t_from: float, out: Path | None = None
         cp_st.append((_take(s["p"], st_s) - fl.rho0 * fl.g * (eta - _take(s["x"][:, 2], st_s))) / fl.dynamic)
         cp_bed.append((_take(s["p"], bl) - fl.rho0 * fl.g * eta) / fl.dynamic)
         b = bed_particles(s, fl, moving)
-        c, t = bed_columns(s["x"][b], fl), bed_shear(s, fl, b)
+        c, t = _bed_keys(s, b, fl, moving), bed_shear(s, fl, b)
         pos = np.minimum(np.searchsorted(cols, c), cols.size - 1)
         ok = (cols[pos] == c) & np.isfinite(t)
         np.add.at(tau_sum, pos[ok], t[ok])
@@ -429,7 +439,12 @@ def report(run, t_from: float | None = None, bed_times: list[float] | None = Non
     if case.sediment is not None:  # the scour report, and the flow's beside it in post/flow/
         from .scour import scour_report
 
-        flow = cylinder_report(run, fl, t_from, run / "post" / "flow", moving=True) if fl.cylinder else None
+        flow = None
+        if fl.cylinder:
+            try:
+                flow = cylinder_report(run, fl, t_from, run / "post" / "flow", moving=True)
+            except ValueError as e:  # e.g. a run stopped before t_from: the scour report needs no flow
+                log.warning("no flow report for %s: %s", run, e)
         return scour_report(run, case, flow, bed_times)
     summary = cylinder_report(run, fl, t_from) if fl.cylinder else channel_report(run, fl, t_from)
     summary["flume"] = asdict(fl)

@@ -231,8 +231,9 @@ def _site_ok(x, kind, tau_b, offsets, indices, a, i, j, dx, tau_max):
     within dx/2 (over an interface particle on a hole's wall lies the wall's next particle; a deposit on
     another TWP buried it, cut off from the water, and it fell through the dormant bed), and calm: every
     interface particle the TWP sees within 1.5 dx of it, ``j`` included, has its bed stress under
-    ``tau_max``. The support alone is not enough: at the bottom of a hole it is sheltered, and a deposit
-    refilling the hole met the surface's stress and was eroded again at once."""
+    ``tau_max`` (the TWP's list reaches 2h plus the skin, 2.65 dx: most of that disc, all of it over a
+    TWP straight over its site). The support alone is not enough: at the bottom of a hole it is
+    sheltered, and a deposit refilling the hole met the surface's stress and was eroded again at once."""
     dim = x.shape[1]
     for k in range(offsets[a], offsets[a + 1]):
         m = indices[k]
