@@ -93,7 +93,7 @@ def plot(results: list[dict], path: Path, meta: dict) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 3.6))
+    fig, ax = plt.subplots(figsize=(9, 4))
     labels = [r["label"] for r in results]
     ms = [r["ms_per_step"] for r in results]
     ax.barh(range(len(results)), ms, color="0.7")
@@ -108,9 +108,9 @@ def plot(results: list[dict], path: Path, meta: dict) -> None:
                 fontsize=7)
     ax.set_yticks(range(len(results)), labels)
     ax.invert_yaxis()
-    ax.set_xlim(0, max(ms) * 1.9)
+    ax.set_xlim(0, max(ms) * 2.5)
     ax.set_xlabel("wall time per step (ms)")
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2)
     ax.set_title(f"{meta['machine']}, {meta['date']}: benchmarks/skip.py", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
