@@ -565,6 +565,11 @@ SCHEMA: dict[str, SectionSpec] = {
                     choices=("none", "fickian")),
             KeySpec("shifting_coefficient", "float", "A in dr = -A h |u| dt grad C", default=2.0,
                     range=Range(0.0, 10.0, lo_strict=True)),
+            KeySpec("shifting_surface_layer", "str", "which particles shift tangentially only: the free-"
+                    "surface particles and those with one in their support (neighbours; a standing free "
+                    "surface needs it), or the free-surface particles alone (surface; a splashing one needs "
+                    "it: the dam break blows up at t ~ 0.4 s with neighbours)", default="neighbours",
+                    choices=("neighbours", "surface")),
             KeySpec("laplacian", "str", "PPE Laplacian: eq. (13) of the paper, or eq. (13) made exact for "
                     "linear fields with the corrected gradient (first-order consistent)", default="eq13",
                     choices=("eq13", "consistent")),
@@ -763,6 +768,7 @@ class Scheme:
     position_update: str
     shifting: str
     shifting_coefficient: float
+    shifting_surface_layer: str
     laplacian: str
     eta2_factor: float
 

@@ -16,7 +16,8 @@ MAX_DIFFUSION = 0.5
 
 
 @njit(parallel=True, cache=True)
-def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, coeff, dt, dr_out, du_out):
+def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, coeff, dt, with_layer, dr_out,
+           du_out):
     dim = x.shape[1]
     h_inv = 1.0 / h
     r2max = 4.0 * h * h
@@ -31,7 +32,7 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
             r2 = dist2(x, i, j)
             if r2 >= r2max or r2 < 1e-24:
                 continue
-            near = near or is_fs[j]
+            near = near or (with_layer and is_fs[j])
             r = np.sqrt(r2)
             vf = mass[j] / rho[j] * dwdr(r, h_inv, dwfac) / r
             ten = 1.0 + TENSILE_R * (w(r, h_inv, wfac) / w_dx) ** TENSILE_N
@@ -43,9 +44,10 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
         for d in range(dim):
             umag += u[i, d] * u[i, d]
         dr = -min(coeff * h * np.sqrt(umag) * dt, MAX_DIFFUSION * h * h) * gc
-        # keep only the tangential part at and next to the surface (normal -grad C): the truncated
-        # support's grad C would otherwise push the layer under the surface down, against the projection
-        # pushing it back, a standing w of ~g dt that the flume's free surface does not survive
+        # keep only the tangential part at and (with_layer) next to the surface (normal -grad C): the
+        # truncated support's grad C would otherwise push the layer under the surface down, against the
+        # projection pushing it back, a standing w of ~g dt that the flume's free surface does not survive;
+        # a splashing surface instead needs that layer's normal shift to stay ordered
         if near:
             nn = np.sqrt(np.sum(gc * gc))
             if nn > 0:
@@ -68,6 +70,7 @@ def shift(step, st, fs) -> None:
     dr = np.zeros((st.n, st.dim))
     du = np.zeros((st.n, st.dim))
     _shift(st.x, st.u, st.mass, st.rho, fs, mv, off, step.nl.indices, step.h, step.wfac, step.dwfac,
-           step.dx, step.case.scheme.shifting_coefficient, st.dt, dr, du)
+           step.dx, step.case.scheme.shifting_coefficient, st.dt,
+           step.case.scheme.shifting_surface_layer == "neighbours", dr, du)
     st.x[mv] += dr[mv]
     st.u[mv] += du[mv]

@@ -38,7 +38,7 @@ def pack(st, dx: float, h: float, threshold: float, sweeps: int = SWEEPS) -> flo
         du = np.zeros_like(st.x)
         # D = min(A h |u| dt, MAX_DIFFUSION h^2) with |u| dt = h sqrt(dim) >> h: the cap, Lind's A = 0.5
         shifting._shift(st.x, ones, st.mass, st.rho, fs, rows, nl.offsets, nl.indices, h, wfac, dwfac, dx,
-                        1.0, h, dr, du)
+                        1.0, h, True, dr, du)
         st.x[rows] += dr[rows]
     st.rho[:] = st.rho0
     return float(np.linalg.norm(st.x[rows] - x0, axis=1).max(initial=0.0) / dx)

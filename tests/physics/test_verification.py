@@ -51,9 +51,9 @@ def test_hydrostatic_tank_stays_at_rest(name, tmp_path):
     assert disp.max() < 0.5, f"a particle moved {disp.max():.2f} dx"
 
 
-def surge_front(name, tmp_path, column_key="column_width"):
+def surge_front(name, tmp_path, column_key="column_width", quick=True):
     """Surge front Z/L against T = t sqrt(2 g / L), sampled every step."""
-    sim = simulation(name, tmp_path)
+    sim = simulation(name, tmp_path, quick=quick)
     st = sim.state
     L = sim.scene.info[column_key]
     T, Z = [0.0], [st.x[fluid(st), 0].max() / L]
@@ -77,8 +77,8 @@ def koshizuka(tmp_path_factory):
 
 def test_dam_break_front_matches_mps(koshizuka):
     """Koshizuka & Oka's own MPS run solves the same incompressible problem: agree within 7.5 % up to
-    T = 2.5 at the quick resolution (L/20; 2.6 % at L/33), a margin of the order of the spread between two
-    digitisations of the same curves (~7 %, shared/data/README.md)."""
+    T = 2.5 at the quick resolution (L/20: 7.0 %; 4.0 % at the case's L/33), a margin of the order of the
+    spread between two digitisations of the same curves (~7 %, shared/data/README.md)."""
     T, Z = koshizuka
     _, rel = front_errors(T, Z, read_curve("koshizuka_oka_1996_mps.csv"), 2.5)
     assert np.max(np.abs(rel)) < 0.075, rel
@@ -86,8 +86,8 @@ def test_dam_break_front_matches_mps(koshizuka):
 
 def test_dam_break_front_experiment(koshizuka):
     """The experiment: within 12 % up to T = 1.6 and 15 % up to T = 2.5, a regression guard, not the
-    issue's target (10 % up to T = 2.5), which is a known gap: measured 9.6 % / 11.5 % at the quick
-    resolution (9.7 % / 13.2 % before the free-surface damping and the no-penetration guard). The front
+    issue's target (10 % up to T = 2.5), which is a known gap: measured 8.6 % / 10.6 % at the quick
+    resolution (12.4 % up to T = 2.5 at L/33). The front
     runs ahead of the experiment for T > 1.9, as Koshizuka & Oka's own MPS run does (the test above: we
     stay within 7.5 % of it)."""
     T, Z = koshizuka
@@ -95,6 +95,20 @@ def test_dam_break_front_experiment(koshizuka):
     _, rel = front_errors(T, Z, ref, 1.6)
     assert np.max(np.abs(rel)) < 0.12, rel
     _, rel = front_errors(T, Z, ref, 2.5)
+    assert np.max(np.abs(rel)) < 0.15, rel
+
+
+def test_dam_break_at_the_peer_resolution(tmp_path):
+    """The case's own dx = 0.03 m (the PySPH comparison's) runs to t = 0.6 s (T = 2.66) and its front stays
+    within 7.5 % of the MPS run (measured 4.0 %) and 15 % of both digitisations of the experiment (12.4 %
+    and 13.4 %). The "neighbours" surface layer of shifting blew this run up at t = 0.41 s."""
+    T, Z = surge_front("dam_break_2d", tmp_path, quick=False)
+    _, rel = front_errors(T, Z, read_curve("koshizuka_oka_1996_mps.csv"), 2.5)
+    assert np.max(np.abs(rel)) < 0.075, rel
+    _, rel = front_errors(T, Z, read_curve("koshizuka_oka_1996_exp.csv"), 2.5)
+    assert np.max(np.abs(rel)) < 0.15, rel
+    second = read_curve("koshizuka_oka_1996_exp_dualsphysics.csv")  # t [s], x [m], for the case's L = 1 m
+    _, rel = front_errors(T, Z, np.column_stack([second[:, 0] * np.sqrt(2 * G), second[:, 1]]), 2.5)
     assert np.max(np.abs(rel)) < 0.15, rel
 
 
