@@ -9,7 +9,7 @@ export OMPI_MCA_rmaps_base_oversubscribe=1
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache
 MPIRUN  ?= mpirun --oversubscribe -n
 
-.PHONY: setup run test test-slow lint bench clean
+.PHONY: setup run test test-slow lint bench peers-setup peers clean
 
 setup:
 	@tools/setup.sh
@@ -36,6 +36,14 @@ test-slow: setup
 
 bench: setup
 	$(PY) benchmarks/throughput.py
+
+# pisph beside PySPH (its own venv, .peers-venv): the dam break and Taylor-Green, interleaved (~20 min)
+peers-setup:
+	@benchmarks/peers/setup.sh
+
+peers: setup peers-setup
+	$(PY) benchmarks/peers/dam_break.py
+	$(PY) benchmarks/peers/taylor_green.py
 
 clean:
 	rm -rf runs .numba_cache .pytest_cache

@@ -4,6 +4,11 @@ Cases: the 2D dam break of cases/dam_break_2d.toml at dx = 0.03 m run to t = 0.6
 dam_break_2d comparison point of ../shared/PEERS.md), and a 3D hydrostatic tank of about 58 000
 particles for a fixed number of steps. Writes benchmarks/results/throughput.json and throughput.png.
 
+Memory: each case also runs a few steps at two sizes in a fresh process, and the peak resident memory
+(ru_maxrss) of each gives the bytes per particle, total and marginal: (peak_large - peak_small) /
+(N_large - N_small), which leaves out the interpreter, numba's code and the PETSc libraries and is what a
+larger run costs per particle (the neighbour list and the PPE matrix included; target 2 kB in 3D).
+
     .venv/bin/python benchmarks/throughput.py [--steps-3d 20] [--quick] [--out DIR]
 """
 
@@ -12,6 +17,8 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -53,6 +60,34 @@ def measure(case_file: str, overrides: list[str], max_steps: int | None) -> dict
     }
 
 
+#: runs in a fresh interpreter, so that ru_maxrss is this case's own peak
+MEMORY_CHILD = r"""
+import json, resource, sys, tempfile
+from pisph.case import load_case
+from pisph.runner import Simulation
+case_file, steps, overrides = sys.argv[1], int(sys.argv[2]), sys.argv[3:]
+with tempfile.TemporaryDirectory() as tmp:
+    case = load_case(case_file, overrides=[f"output.dir={tmp + '/run'!r}", *overrides])
+    sim = Simulation(case, overwrite=True, quiet=True, write_output=False)
+    for _ in range(steps):
+        sim.stepper.step(sim.state)
+print(json.dumps({"particles": int(sim.state.n_owned),
+                  "peak_rss_bytes": 1024 * resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
+"""
+
+
+def memory(case_file: str, small: list[str], large: list[str], steps: int) -> dict:
+    """Peak resident memory per particle at two sizes of one case: total and marginal (see the module)."""
+    runs = []
+    for overrides in (small, large):
+        cmd = [sys.executable, "-c", MEMORY_CHILD, str(ROOT / case_file), str(steps), *overrides]
+        res = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT)
+        runs.append(json.loads(res.stdout.strip().splitlines()[-1]))
+    (n0, m0), (n1, m1) = ((r["particles"], r["peak_rss_bytes"]) for r in runs)
+    return {"case": case_file, "steps": steps, "runs": runs, "bytes_per_particle_total": m1 / n1,
+            "bytes_per_particle_marginal": (m1 - m0) / max(n1 - n0, 1)}
+
+
 def plot(results: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -90,16 +125,28 @@ def main() -> None:
     tank = (small if a.quick else large) + a.set
     results = [measure("cases/dam_break_2d.toml", dam + ["time.t_end=0.6"], None),
                measure("cases/hydrostatic_3d.toml", tank, a.steps_3d)]
+    if a.quick:
+        mem = [memory("cases/hydrostatic_3d.toml", small[:2] + ["geometry.water_depth=0.2"], small, 2)]
+    else:
+        mem = [memory("cases/dam_break_2d.toml", [], ["discretisation.dx=0.0075"], 5),
+               memory("cases/hydrostatic_3d.toml", large[:2] + ["geometry.water_depth=0.25"],
+                      ["geometry.length=1.2", "geometry.width=1.2", *large[2:]], 5)]
     meta = {"machine": platform.node(), "python": platform.python_version(), "numba_threads": _threads(),
             "date": time.strftime("%Y-%m-%d %H:%M:%S")}
     a.out.mkdir(parents=True, exist_ok=True)
-    (a.out / "throughput.json").write_text(json.dumps({"meta": meta, "results": results}, indent=2))
+    (a.out / "throughput.json").write_text(json.dumps({"meta": meta, "results": results, "memory": mem},
+                                                      indent=2))
     plot(results, a.out / "throughput.png")
     for r in results:
         sh = " ".join(f"{k} {100 * v:.0f}%" for k, v in r["phase_share"].items())
         print(f"{r['case']}: {r['particles']} particles, {r['steps']} steps, {r['wall_s']:.2f} s, "
               f"{r['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s, "
               f"PPE its {r['mean_ppe_iterations']:.1f}; {sh}")
+    for m in mem:
+        sizes = " -> ".join(f"{r['particles']} particles {r['peak_rss_bytes'] / 2**20:.0f} MiB"
+                            for r in m["runs"])
+        print(f"memory {m['case']}: {sizes}: {m['bytes_per_particle_marginal']:.0f} B/particle marginal, "
+              f"{m['bytes_per_particle_total']:.0f} B/particle in all")
 
 
 def _threads() -> int:

@@ -116,9 +116,11 @@ def build(x: np.ndarray, query: np.ndarray, candidates: np.ndarray, radius: floa
     ncell = np.ascontiguousarray(ncell, np.int64)
     start, members = _bin(cc, ncell, candidates, np.ascontiguousarray(tie, np.int64))
     offsets = np.zeros(query.size + 1, np.int64)
-    _search(x, query, cc, ncell, start, members, radius * radius, offsets, np.empty(0, np.int64), True)
+    _search(x, query, cc, ncell, start, members, radius * radius, offsets, np.empty(0, np.int32), True)
     np.cumsum(offsets, out=offsets)
-    indices = np.empty(offsets[-1], np.int64)
+    # int32: the list is the largest array of a step (~80 entries a particle in 3D), and a rank's
+    # particle indices stay far below 2^31
+    indices = np.empty(offsets[-1], np.int32)
     _search(x, query, cc, ncell, start, members, radius * radius, offsets, indices, False)
     key = (cc[:, 2] * ncell[1] + cc[:, 1]) * ncell[0] + cc[:, 0]
     return NeighbourList(query, offsets, indices, radius, x.copy(), key)

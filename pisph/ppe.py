@@ -205,7 +205,7 @@ def assemble(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl, h, dwfac, et
     counts = nl.offsets[qpos + 1] - nl.offsets[qpos] + 1
     raw_ptr = np.zeros(rows.size + 1, np.int64)
     np.cumsum(counts, out=raw_ptr[1:])
-    raw_col = np.empty(raw_ptr[-1], np.int64)
+    raw_col = np.empty(raw_ptr[-1], np.int32)  # PETSc's own indices are 32-bit: global columns fit
     raw_val = np.empty(raw_ptr[-1])
     nnz = np.empty(rows.size, np.int64)
     b = np.empty(rows.size)
