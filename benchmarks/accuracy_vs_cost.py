@@ -205,11 +205,18 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="two coarse spacings, short runs: a smoke test")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     a = ap.parse_args()
+    command = "benchmarks/accuracy_vs_cost.py" + (" --quick" if a.quick else "")
+    if a.cases != ",".join(SWEEPS):
+        command += f" --cases {a.cases}"
     meta = {"machine": platform.node(), "python": platform.python_version(), "quick": a.quick,
-            "date": time.strftime("%Y-%m-%d %H:%M:%S"), "command": "benchmarks/accuracy_vs_cost.py"
-            + (" --quick" if a.quick else "")}
+            "date": time.strftime("%Y-%m-%d %H:%M:%S"), "command": command}
     a.out.mkdir(parents=True, exist_ok=True)
+    path = a.out / "accuracy_vs_cost.json"
     report = {"meta": meta, "cases": {}}
+    if path.exists():  # a run of some cases keeps the others' results, each with its own meta
+        old = json.loads(path.read_text())
+        if old["meta"].get("quick") == a.quick:
+            report["cases"] = {k: {"meta": old["meta"], **v} for k, v in old["cases"].items()}
     for name in a.cases.split(","):
         full, quick, quick_t = SWEEPS[name]
         spacings, t_end = (quick, quick_t) if a.quick else (full, None)
@@ -224,9 +231,10 @@ def main() -> None:
         orders = {s: order(rows) for s, rows in results.items()}
         front = pareto(results)
         print(f"{name}: default on the Pareto front: {front['on_front']} {front['dominated_by'] or ''}")
-        report["cases"][name] = {"runs": results, "order": orders, "pareto": front}
+        report["cases"][name] = {"meta": meta, "runs": results, "order": orders, "pareto": front}
         plot(name, results, orders, a.out / f"accuracy_{name}.png", meta)
-        (a.out / "accuracy_vs_cost.json").write_text(json.dumps(report, indent=2) + "\n")
+        path.with_suffix(".json.tmp").write_text(json.dumps(report, indent=2) + "\n")
+        path.with_suffix(".json.tmp").replace(path)
 
 
 if __name__ == "__main__":

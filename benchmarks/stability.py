@@ -60,6 +60,22 @@ def run(case_file: str, variant: str, t_end: float) -> dict:
             "failure": failure, "t": t, "ke_rel": [k / scale for k in ke], "p_err": perr, "drift_dx": drift}
 
 
+def thin(r: dict, n_max: int = 2000) -> dict:
+    """Every k-th sample of the time series, at most ``n_max`` (20 000 steps of five sources are 7 MB),
+    with each series' largest value over the whole run and over its second half kept exactly."""
+    series = ("t", "ke_rel", "p_err", "drift_dx")
+    out = {k: v for k, v in r.items() if k not in series}
+    t = np.asarray(r["t"])
+    half = t > t[-1] / 2 if t.size else t
+    for k in series[1:]:
+        v = np.asarray(r[k])
+        out[f"max_{k}"] = float(v.max()) if v.size else None
+        out[f"max_{k}_second_half"] = float(v[half].max()) if half.any() else None
+    step = max(1, -(-t.size // n_max))
+    out.update({k: list(r[k][::step]) for k in series})
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--case", default="cases/hydrostatic_2d.toml")
@@ -71,7 +87,7 @@ def main() -> None:
     t_end, sources = (0.1, "hs_ecs,hs") if a.quick else (a.t_end, a.sources)
     results = [run(a.case, s, t_end) for s in sources.split(",")]
     a.out.mkdir(parents=True, exist_ok=True)
-    (a.out / "stability.json").write_text(json.dumps(results))
+    (a.out / "stability.json").write_text(json.dumps([thin(r) for r in results]))
     for r in results:
         end = "ok" if r["failure"] is None else f"STOPPED: {r['failure'][:90]}"
         if r["t"]:

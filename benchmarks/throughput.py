@@ -5,7 +5,7 @@ dam_break_2d comparison point of ../shared/PEERS.md), and a 3D hydrostatic tank 
 particles for a fixed number of steps. Writes benchmarks/results/throughput.json and throughput.png.
 
 Memory: each case also runs a few steps at two sizes in a fresh process, and the peak resident memory
-(ru_maxrss) of each gives the bytes per particle, total and marginal: (peak_large - peak_small) /
+(VmHWM) of each gives the bytes per particle, total and marginal: (peak_large - peak_small) /
 (N_large - N_small), which leaves out the interpreter, numba's code and the PETSc libraries and is what a
 larger run costs per particle (the neighbour list and the PPE matrix included; target 2 kB in 3D).
 
@@ -71,8 +71,10 @@ with tempfile.TemporaryDirectory() as tmp:
     sim = Simulation(case, overwrite=True, quiet=True, write_output=False)
     for _ in range(steps):
         sim.stepper.step(sim.state)
-print(json.dumps({"particles": int(sim.state.n_owned),
-                  "peak_rss_bytes": 1024 * resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
+# VmHWM, not ru_maxrss: Linux carries the parent's resident size at fork into the child's ru_maxrss
+hwm = [ln for ln in open("/proc/self/status") if ln.startswith("VmHWM:")]
+peak = 1024 * int(hwm[0].split()[1]) if hwm else 1024 * resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(json.dumps({"particles": int(sim.state.n_owned), "peak_rss_bytes": peak}))
 """
 
 
@@ -128,7 +130,7 @@ def main() -> None:
     if a.quick:
         mem = [memory("cases/hydrostatic_3d.toml", small[:2] + ["geometry.water_depth=0.2"], small, 2)]
     else:
-        mem = [memory("cases/dam_break_2d.toml", [], ["discretisation.dx=0.0075"], 5),
+        mem = [memory("cases/dam_break_2d.toml", ["discretisation.dx=0.01"], ["discretisation.dx=0.005"], 5),
                memory("cases/hydrostatic_3d.toml", large[:2] + ["geometry.water_depth=0.25"],
                       ["geometry.length=1.2", "geometry.width=1.2", *large[2:]], 5)]
     meta = {"machine": platform.node(), "python": platform.python_version(), "numba_threads": _threads(),

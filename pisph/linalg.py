@@ -26,9 +26,23 @@ BOOMERAMG_TUNED = {
 }
 
 
-#: below this many unknowns ILU-preconditioned BiCGStab beats BoomerAMG, whose set-up dominates a small
-#: solve (benchmarks/throughput.py: 2D dam break, 2 500 unknowns, 5.2 s against 6.8 s to t = 0.6 s)
+#: ``pc_type = "auto"`` (benchmarks/ppe_solvers.py, PPE matrices of real runs, BiCGStab at rtol 1e-6, warm
+#: started): in 2D ILU below AUTO_AMG_FROM unknowns (dam break, 2 229: 3.8 ms a solve against 7.5 ms with
+#: tuned BoomerAMG). In 3D point Jacobi below AUTO_AMG_FROM_3D: the matrices are diagonally dominant and
+#: the warm start is good, so 27-41 iterations cost less than BoomerAMG's set-up alone (cylinder channel,
+#: 28 904 unknowns: 96 ms against 192 ms; 9 111: 21 ms against 47 ms); Jacobi's iterations grow as
+#: N^(1/3) and AMG's cost as N, which puts the crossover near 250 000 unknowns (extrapolated).
 AUTO_AMG_FROM = 20_000
+AUTO_AMG_FROM_3D = 250_000
+
+
+def auto_pc(n_global: int, dim: int, ranks: int = 1) -> str:
+    """The PETSc PC type that ``pc_type = "auto"`` picks (hypre means tuned BoomerAMG)."""
+    if n_global >= (AUTO_AMG_FROM_3D if dim == 3 else AUTO_AMG_FROM):
+        return "hypre"
+    if dim == 3:
+        return "jacobi"
+    return "ilu" if ranks == 1 else "bjacobi"  # ILU is serial in PETSc: ILU blocks across ranks
 
 
 class SolverError(RuntimeError):
@@ -55,6 +69,7 @@ class PressureSolver:
 
     def __init__(self, solver_cfg, domain=None, dim: int = 3, cli_options: dict | None = None):
         self.comm = _mpi_comm(domain)
+        self.dim = dim
         opts = PETSc.Options()
         for k, v in (cli_options or {}).items():
             opts.setValue(PREFIX + k, v)
@@ -89,11 +104,9 @@ class PressureSolver:
 
     def _choose_pc(self, n_global: int) -> None:
         pc = self.ksp.getPC()
-        if n_global >= AUTO_AMG_FROM:
-            pc.setType("hypre")
+        pc.setType(auto_pc(n_global, self.dim, self.comm.getSize()))
+        if pc.getType() == "hypre":
             pc.setHYPREType("boomeramg")
-        else:  # ILU is serial in PETSc: block Jacobi with ILU blocks across ranks
-            pc.setType("ilu" if self.comm.getSize() == 1 else "bjacobi")
         pc.setFromOptions()
 
     def options(self) -> dict[str, str]:

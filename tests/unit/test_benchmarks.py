@@ -39,10 +39,17 @@ def _quick(tmp_path, script: str, *args: str) -> dict | list:
 
 
 def test_throughput_benchmark_quick(tmp_path):
-    """Both cases run; the phases cover the step (shares sum to 1) and the PPE share is among them."""
-    for r in _quick(tmp_path, "throughput.py", "--steps-3d", "2")["results"]:
+    """Both cases run; the phases cover the step (shares sum to 1) and the PPE share is among them;
+    the memory probe reports two sizes."""
+    report = _quick(tmp_path, "throughput.py", "--steps-3d", "2")
+    for r in report["results"]:
         assert r["steps"] > 0 and r["particle_steps_per_s"] > 0
         assert sum(r["phase_share"].values()) == pytest.approx(1.0) and 0 < r["ppe_share"] < 1
+    # the memory runs are fresh processes: each holds at least its particles' positions and velocities
+    for m in report["memory"]:
+        small, large = m["runs"]
+        assert large["particles"] > small["particles"]
+        assert min(small["peak_rss_bytes"], large["peak_rss_bytes"]) > 48 * large["particles"]
 
 
 def test_stability_benchmark_quick(tmp_path):
@@ -69,3 +76,50 @@ def test_accuracy_vs_cost_quick(tmp_path):
         assert all(r["failure"] is None for r in default)
         assert math.isfinite(c["order"]["hs_ecs (default)"])
         assert isinstance(c["pareto"]["on_front"], bool)
+
+
+def test_ppe_solvers_benchmark_quick(tmp_path):
+    """Both matrix sets are captured from real steps, warm-started above every grid tolerance; each
+    converged solve of the grid iterated and met its tolerance in the true residual (within 100x: the
+    left-preconditioned KSPs test the preconditioned norm, and BiCGStab + BoomerAMG stopping after one
+    iteration at rtol 1e-4 has read 17x in the full run); the warm start saves iterations over a zero
+    guess; the code's own solver picked the PC that ``auto`` promises for the size; the replay with
+    pc_reuse = k builds a preconditioner at least wherever the size (and, as run, the numbering) changed,
+    and at every solve for k = 1; every tolerance run of the physics reached its end with a finite error."""
+    from pisph.linalg import auto_pc
+
+    report = _quick(tmp_path, "ppe_solvers.py")
+    sets = {s["name"]: s for s in report["sets"]}
+    assert set(sets) == {"dam_break_2d", "channel_3d"}
+    assert {sets["dam_break_2d"]["dim"], sets["channel_3d"]["dim"]} == {2, 3}
+    for name, s in sets.items():
+        m = s["matrix"]
+        assert m["n"] > 100 and m["nnz_per_row"] > 5 and m["diagonal_positive"], (name, m)
+        assert m["warm_start_residual"] > 1e-4, (name, m)
+        rows = [r for r in s["grid"] if "skipped" not in r]
+        assert {r["pc"] for r in rows} >= {"boomeramg tuned", "ilu", "jacobi"}
+        converged = [r for r in rows if r["converged"]]
+        assert len(converged) > len(rows) // 2, name
+        for r in converged:
+            assert r["iterations"] > 0 and r["setup_s"] >= 0 and r["solve_s"] > 0, (name, r["ksp"], r["pc"])
+            assert r["true_residual"] <= 100 * r["rtol"], (name, r["ksp"], r["pc"], r["rtol"])
+        assert s["default_row"]["converged"]
+        assert s["fastest"]["best_total_cpu_s"] <= s["default_row"]["best_total_cpu_s"]
+        warm = {(r["ksp"], r["pc"]): r["iterations"] for r in converged if r["rtol"] == s["default"]["rtol"]}
+        cold = [r for r in s["cold_start"] if r["converged"] and (r["ksp"], r["pc"]) in warm]
+        assert len(cold) > len(warm) // 2, name
+        assert sum(r["iterations"] for r in cold) > sum(warm[(r["ksp"], r["pc"])] for r in cold), name
+        assert s["code_default"]["pc_type"] == auto_pc(m["n"], s["dim"])
+        # a new size always forces a build; "as run", so does every renumbering of the unknowns
+        seq = s["sequence"]
+        resized = 1 + sum(a["n"] != b["n"] for a, b in zip(seq, seq[1:], strict=False))
+        renumbered = 1 + sum(a["n"] != b["n"] or b["renumbered"] for a, b in zip(seq, seq[1:], strict=False))
+        for r in s["reuse"]:
+            assert r["failure"] is None and r["solves"] == len(seq), (name, r["variant"], r["mode"], r["k"])
+            forced = resized if r["mode"] == "across renumbering" else renumbered
+            assert forced <= r["rebuilds"] <= r["solves"], (name, r["variant"], r["mode"], r["k"])
+            assert r["rebuilds"] == r["solves"] or r["k"] > 1
+    for t in report["tolerance"]:
+        assert len(t["rows"]) >= 2
+        for r in t["rows"]:
+            assert r["failure"] is None and r["steps"] > 10 and math.isfinite(r["error"]), (t["case"], r)
