@@ -55,10 +55,10 @@ def schemes(case_file: Path) -> dict[str, list[str]]:
     out = {(f"{s} (default)" if s == "hs_ecs" else s): [f'scheme.ppe_source="{s}"'] for s in SOURCES}
     shifted = base.scheme.shifting != "none"
     out["hs_ecs, shifting " + ("off" if shifted else "on")] = [
-        f'scheme.shifting="{"none" if shifted else "fickian"}"']
+        'scheme.ppe_source="hs_ecs"', f'scheme.shifting="{"none" if shifted else "fickian"}"']
     corrected = base.scheme.kernel_correction
     out["hs_ecs, kernel correction " + ("off" if corrected else "on")] = [
-        f"scheme.kernel_correction={str(not corrected).lower()}"]
+        'scheme.ppe_source="hs_ecs"', f"scheme.kernel_correction={str(not corrected).lower()}"]
     return out
 
 

@@ -1,11 +1,22 @@
-"""Resting-tank stability: spurious kinetic energy, pressure error and particle drift over time, for each
-PPE source. The hydrostatic tank is the first stress test of issue "Fast and accurate, shown"; this is
-its short version (the long 20 000-step run takes --t-end 40).
+"""Stability stress tests: how the schemes hold still water, survive a violent flow, and break when dt
+is pushed (issue "Fast and accurate, shown").
 
-    .venv/bin/python benchmarks/stability.py [--case cases/hydrostatic_2d.toml] [--t-end 4] [--quick]
-                                             [--out DIR]
+1. Resting tank (``tank``), each PPE source: spurious kinetic energy, pressure error and particle drift
+   over time (the long 20 000-step run takes --t-end 40). Writes DIR/stability.json and .png.
+2. Dam break through the impact on the far wall and the overturning wave (``dam_break``, dx = 0.03 m
+   to t = 1.5 s, in a tank 4.5 m tall so that the jet up the far wall stays inside), each PPE source:
+   mechanical energy (kinetic + potential) relative to the start, which viscosity and the impact may only
+   lower, and the pressure noise, the RMS over the fluid of a
+   particle's pressure minus the mean of its neighbours', in rho g H.
+3. dt pushed (``cfl``): the dam break with the default scheme at CFL numbers 0.25 (the case's), 0.5, 0.75
+   and 1 (the most a case accepts; the viscous and force limits stay), to t = 0.6 s: how far each gets
+   and the message it stops with.
+2 and 3 write DIR/stability_violent.json and .png. A run that breaks must stop with a message saying
+where and when (pisph.diagnostics): it is recorded, never hidden.
 
-Writes DIR/stability.json and stability.png (one line per source; DIR: benchmarks/results).
+    .venv/bin/python benchmarks/stability.py [--tests tank,dam_break,cfl] [--case cases/hydrostatic_2d.toml]
+                                             [--t-end 4] [--dam-t-end 1.5] [--quick] [--out DIR]
+(DIR: benchmarks/results)
 """
 
 from __future__ import annotations
@@ -21,6 +32,7 @@ import numpy as np
 from pisph import kinds
 from pisph.case import load_case
 from pisph.diagnostics import SimulationError, kinetic_energy
+from pisph.linalg import SolverError
 from pisph.runner import Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,24 +88,119 @@ def thin(r: dict, n_max: int = 2000) -> dict:
     return out
 
 
+def pressure_noise(sim, rows: np.ndarray, scale: float) -> float:
+    """RMS over ``rows`` of P_i minus the plain mean of P over i's neighbour list, / ``scale``: zero for a
+    pressure linear in x over a full support, large for a particle-scale checkerboard."""
+    st, nl = sim.state, sim.stepper.nl
+    counts = np.diff(nl.offsets)
+    owner = np.repeat(np.arange(nl.query.size), counts)
+    mean = np.bincount(owner, weights=st.p[nl.indices], minlength=nl.query.size) / np.maximum(counts, 1)
+    pos = np.full(st.n, -1)
+    pos[nl.query] = np.arange(nl.query.size)
+    rows = rows[pos[rows] >= 0]
+    return float(np.sqrt(np.mean((st.p[rows] - mean[pos[rows]]) ** 2)) / scale) if rows.size else 0.0
+
+
+def violent(variant: str, dx: float, t_end: float, cfl: float | None = None) -> dict:
+    """The dam break of cases/dam_break_2d.toml with one PPE source (and CFL number) until t_end or a stop."""
+    source, _, alpha = variant.partition(":")
+    # the tank 4.5 m tall, not the case's 3 m: the jet thrown up the far wall rises above 3 m at t ~ 0.9 s
+    # and would stop every run there as a particle leaving the domain
+    overrides = [f'scheme.ppe_source="{source}"', f"discretisation.dx={dx}", f"time.t_end={t_end}",
+                 "geometry.tank_height=4.5"]
+    overrides += [f"scheme.density_relaxation={alpha}"] if alpha else []
+    overrides += [f"time.cfl={cfl}"] if cfl is not None else []
+    with tempfile.TemporaryDirectory() as tmp:
+        case = load_case(ROOT / "cases" / "dam_break_2d.toml",
+                         overrides=[f"output.dir={tmp + '/run'!r}", *overrides])
+        sim = Simulation(case, overwrite=True, quiet=True, write_output=False)
+    st = sim.state
+    fl = np.flatnonzero(st.kind[: st.n_owned] == kinds.FLUID)
+    rho0, H = case.physics.rho0, sim.scene.info["column_height"]
+
+    def energy() -> float:
+        return kinetic_energy(st, fl) + float(np.sum(st.mass[fl] * G * st.x[fl, -1]))
+
+    e0 = energy()
+    t, e_rel, noise, dts = [], [], [], []
+    failure, t0 = None, time.perf_counter()
+    while st.t < t_end - 1e-12:
+        try:
+            sim.stepper.step(st)
+        except (SimulationError, SolverError) as e:  # as pisph run reports it
+            failure = f"{e} (step {len(t) + 1}, t = {st.t:.6g} s)"
+            break
+        t.append(st.t)
+        dts.append(st.dt)
+        e_rel.append(energy() / e0)
+        noise.append(pressure_noise(sim, fl, rho0 * G * H))
+    return {"case": case.name, "source": variant, "cfl": case.time.cfl, "dx": dx, "steps": len(t),
+            "wall_s": time.perf_counter() - t0, "failure": failure, "t_reached": st.t, "t": t,
+            "energy_rel": e_rel, "p_noise": noise, "dt": dts}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tests", default="tank,dam_break,cfl")
     ap.add_argument("--case", default="cases/hydrostatic_2d.toml")
     ap.add_argument("--t-end", type=float, default=4.0)
+    ap.add_argument("--dam-t-end", type=float, default=1.5)
     ap.add_argument("--sources", default=",".join(SOURCES))
-    ap.add_argument("--quick", action="store_true", help="0.1 s of two sources, for a smoke test")
+    ap.add_argument("--quick", action="store_true", help="short runs of two sources, for a smoke test")
     ap.add_argument("--out", type=Path, default=OUT)
     a = ap.parse_args()
+    tests = a.tests.split(",")
     t_end, sources = (0.1, "hs_ecs,hs") if a.quick else (a.t_end, a.sources)
-    results = [run(a.case, s, t_end) for s in sources.split(",")]
     a.out.mkdir(parents=True, exist_ok=True)
-    (a.out / "stability.json").write_text(json.dumps([thin(r) for r in results]))
-    for r in results:
-        end = "ok" if r["failure"] is None else f"STOPPED: {r['failure'][:90]}"
-        if r["t"]:
-            print(f"{r['source']:18s} t = {r['t'][-1]:.2f} s  KE/(M g H) {r['ke_rel'][-1]:.2e}  "
-                  f"p error {100 * np.mean(r['p_err'][-50:]):.2f} %  drift {r['drift_dx'][-1]:.2f} dx  {end}")
-    _plot(results, a.out / "stability.png")
+    if "tank" in tests:
+        results = [run(a.case, s, t_end) for s in sources.split(",")]
+        (a.out / "stability.json").write_text(json.dumps([thin(r) for r in results]))
+        for r in results:
+            end = "ok" if r["failure"] is None else f"STOPPED: {r['failure'][:90]}"
+            if r["t"]:
+                print(f"{r['source']:18s} t = {r['t'][-1]:.2f} s  KE/(M g H) {r['ke_rel'][-1]:.2e}  p error "
+                      f"{100 * np.mean(r['p_err'][-50:]):.2f} %  drift {r['drift_dx'][-1]:.2f} dx  {end}")
+        _plot(results, a.out / "stability.png")
+    dx, dam_t, cfl_t, cfls = (0.06, 0.3, 0.2, (0.25, 1.0)) if a.quick else (0.03, a.dam_t_end, 0.6,
+                                                                          (0.25, 0.5, 0.75, 1.0))
+    report = {"date": time.strftime("%Y-%m-%d %H:%M:%S"), "dam_break": [], "cfl": []}
+    if "dam_break" in tests:
+        report["dam_break"] = [violent(s, dx, dam_t) for s in sources.split(",")]
+    if "cfl" in tests:
+        report["cfl"] = [violent("hs_ecs", dx, cfl_t, c) for c in cfls]
+    if report["dam_break"] or report["cfl"]:
+        (a.out / "stability_violent.json").write_text(json.dumps(report))
+        for r in report["dam_break"] + report["cfl"]:
+            end = "ok" if r["failure"] is None else f"STOPPED: {r['failure'][:110]}"
+            print(f"dam break {r['source']:18s} cfl {r['cfl']:4.2f}: t = {r['t_reached']:.3f} s in "
+                  f"{r['steps']} steps, E/E0 {r['energy_rel'][-1] if r['t'] else 1:.3f}, max p noise "
+                  f"{max(r['p_noise'], default=0):.3f} rho g H  {end}")
+        _plot_violent(report, a.out / "stability_violent.png")
+
+
+def _plot_violent(report, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+    for r in report["dam_break"]:
+        ax[0].plot(r["t"], r["energy_rel"], label=r["source"])
+        ax[1].semilogy(r["t"], np.maximum(r["p_noise"], 1e-6), label=r["source"])
+    for r in report["cfl"]:
+        ax[2].semilogy(r["t"], r["dt"], label=f"cfl {r['cfl']:g}" + (" (stopped)" if r["failure"] else ""))
+    ax[0].set_ylabel("mechanical energy / initial")
+    ax[1].set_ylabel("pressure noise / (rho g H)")
+    ax[2].set_ylabel("dt, s")
+    ax[0].set_title("dam break, each PPE source", fontsize=9)
+    ax[2].set_title("dam break, HS-ECS, CFL pushed", fontsize=9)
+    for x in ax:
+        x.set_xlabel("t, s")
+        x.legend(fontsize=7)
+    fig.suptitle(f"benchmarks/stability.py, {report['date']}", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
 
 
 def _plot(results, path):

@@ -32,7 +32,6 @@ from pisph.runner import Simulation  # noqa: E402
 
 DATA = common.ROOT / "tests" / "data" / "koshizuka_oka_1996_exp.csv"
 G, L = 9.81, 1.0
-PISPH = "pisph ISPH HS-ECS"
 #: PySPH's output interval in steps at dx = 0.03 m (its step scales with dx): ~60 snapshots to t = 0.6 s for
 #: the front, whose writing is part of its "Run took" (a few ms each)
 PFREQ = {"wcsph": 50, "sisph": 10, "iisph": 10}
@@ -68,7 +67,7 @@ def run_pisph(dx: float, t_end: float) -> dict:
     front = lambda: st.x[st.kind[: st.n_owned] == kinds.FLUID, 0].max()  # noqa: E731
     t, xm = [0.0], [front()]
     steps, wall = common.march(sim, t_end, lambda: (t.append(st.t), xm.append(front())))
-    return {"code": PISPH, "resolution": dx, "wall_s": wall, "steps": steps,
+    return {"code": f"pisph ISPH {case.scheme.ppe_source}", "resolution": dx, "wall_s": wall, "steps": steps,
             "fluid_particles": int(np.count_nonzero(st.kind[: st.n_owned] == kinds.FLUID)),
             "error": front_error(t, xm)}
 
@@ -101,12 +100,9 @@ def main(argv=None) -> None:
     if a.quick:
         a.dx, a.t_end, a.repeat = "0.06", 0.2, 1
     python = common.pysph_python(a.pysph_python)
-    runs = []
-    for _ in range(a.repeat):
-        for dx in (float(v) for v in a.dx.split(",")):
-            runs.append(run_pisph(dx, a.t_end))
-            for s in (a.schemes.split(",") if python else []):
-                runs.append(run_pysph(python, s, dx, a.t_end))
+    schemes = a.schemes.split(",") if python else []
+    runs = common.interleave(a.repeat, [float(v) for v in a.dx.split(",")], lambda r: run_pisph(r, a.t_end),
+                             lambda s, r: run_pysph(python, s, r, a.t_end), schemes)
     best = common.best_of(runs)
     path = common.write(a.out, "peers_dam_break", runs, best,
                         {"t_end": a.t_end, "error": "max |Z/Z_exp - 1|, Koshizuka & Oka (1996), T <= 2.5"})

@@ -1,10 +1,11 @@
 """pisph against PySPH on the 2D Taylor-Green vortex (L = 1, U = 1, Re = 100, t = 0 to 0.5), interleaved.
 
 Each resolution nx (dx = 1/nx) runs pisph (`cases/taylor_green_2d.toml` at that dx) and PySPH's
-`taylor_green` with its default scheme (TVF, weakly compressible), SISPH and ISPH, in turn, ``--repeat``
-times. Wall time is the solver loop only (pisph: after its first, compiling step; PySPH: its own
-"Run took"). The error is PySPH's own L1 at t_end for every code: mean | |u| - |u_exact| | / mean |u_exact|
-over the particles, u_exact = exp(-8 pi^2 t / Re) (-cos 2 pi x sin 2 pi y, sin 2 pi x cos 2 pi y).
+`taylor_green` with its default scheme (TVF, weakly compressible), SISPH and ISPH (with its particle
+shifting every step, which it needs), in turn, ``--repeat`` times. Wall time is the solver loop only
+(pisph: after its first, compiling step; PySPH: its own "Run took"). The error is PySPH's own L1 at t_end
+for every code: mean | |u| - |u_exact| | / mean |u_exact| over the particles, u_exact =
+exp(-8 pi^2 t / Re) (-cos 2 pi x sin 2 pi y, sin 2 pi x cos 2 pi y).
 
     make peers-setup
     .venv/bin/python benchmarks/peers/taylor_green.py [--nx 50,100] [--repeat 2]
@@ -28,7 +29,6 @@ from pisph.case import load_case  # noqa: E402
 from pisph.runner import Simulation  # noqa: E402
 
 RE = 100.0
-PISPH = "pisph ISPH HS-ECS"
 READ_L1 = "import numpy as np, sys; d = np.load(sys.argv[1]); print(d['t'][-1], d['l1'][-1])"
 
 
@@ -50,12 +50,15 @@ def run_pisph(nx: int, t_end: float) -> dict:
     st = sim.state
     steps, wall = common.march(sim, t_end)
     n = st.n_owned
-    return {"code": PISPH, "resolution": nx, "wall_s": wall, "steps": steps, "particles": int(n),
+    return {"code": f"pisph ISPH {case.scheme.ppe_source}", "resolution": nx, "wall_s": wall, "steps": steps,
+            "particles": int(n),
             "t": float(st.t), "error": l1_error(st.x[:n] % 1.0, st.u[:n], st.t)}
 
 
 def run_pysph(python: str, scheme: str, nx: int, t_end: float) -> dict:
     args = ["--nx", str(nx), "--re", str(RE), "--tf", str(t_end), "--scheme", scheme]
+    if scheme == "isph":  # "the Taylor-Green example only works with --shift-freq=1" (pysph/sph/isph/isph.py)
+        args += ["--shift-freq", "1"]
     with tempfile.TemporaryDirectory() as tmp:
         wall = common.run_pysph(python, "taylor_green", args, Path(tmp))
         res = subprocess.run([python, "-c", READ_L1, tmp + "/results.npz"], capture_output=True, text=True,
@@ -78,12 +81,9 @@ def main(argv=None) -> None:
     if a.quick:
         a.nx, a.t_end, a.repeat = "20", 0.1, 1
     python = common.pysph_python(a.pysph_python)
-    runs = []
-    for _ in range(a.repeat):
-        for nx in (int(v) for v in a.nx.split(",")):
-            runs.append(run_pisph(nx, a.t_end))
-            for s in (a.schemes.split(",") if python else []):
-                runs.append(run_pysph(python, s, nx, a.t_end))
+    schemes = a.schemes.split(",") if python else []
+    runs = common.interleave(a.repeat, [int(v) for v in a.nx.split(",")], lambda r: run_pisph(r, a.t_end),
+                             lambda s, r: run_pysph(python, s, r, a.t_end), schemes)
     best = common.best_of(runs)
     path = common.write(a.out, "peers_taylor_green", runs, best,
                         {"t_end": a.t_end, "re": RE, "error": "PySPH's L1 of |u| at t_end"})

@@ -54,10 +54,25 @@ def test_throughput_benchmark_quick(tmp_path):
 
 def test_stability_benchmark_quick(tmp_path):
     """A resting tank stays at rest for 0.1 s with either source: no stop, pressure within 2 % of
-    hydrostatic (the verification case's tolerance), drift under half a spacing."""
+    hydrostatic (the verification case's tolerance), drift under half a spacing. The coarse dam break
+    (0.3 s, past the collapse) runs with both sources and at the case's CFL number without a stop, and its
+    mechanical energy never rises by more than 1 % (viscosity and the projection only take it away); a
+    run that does stop says at which step and time."""
     for r in _quick(tmp_path, "stability.py"):
         assert r["failure"] is None and r["steps"] > 10, r["failure"]
         assert max(r["p_err"][-10:]) < 0.02 and max(r["drift_dx"]) < 0.5
+    violent = json.loads((tmp_path / "stability_violent.json").read_text())
+    assert (tmp_path / "stability_violent.png").stat().st_size > 1000
+    assert {r["source"] for r in violent["dam_break"]} == {"hs_ecs", "hs"}
+    assert [r["cfl"] for r in violent["cfl"]] == [0.25, 1.0]
+    for r in violent["dam_break"] + violent["cfl"]:
+        if r["failure"] is not None:
+            assert "step" in r["failure"] and "t =" in r["failure"], r["failure"]
+            continue
+        assert r["t_reached"] == pytest.approx(0.3 if r in violent["dam_break"] else 0.2, abs=0.02)
+        assert max(r["energy_rel"]) < 1.01, (r["source"], r["cfl"], max(r["energy_rel"]))
+    assert all(r["failure"] is None for r in violent["dam_break"])
+    assert violent["cfl"][0]["failure"] is None
 
 
 def test_accuracy_vs_cost_quick(tmp_path):

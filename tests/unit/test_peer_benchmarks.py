@@ -38,8 +38,8 @@ def test_taylor_green_l1_is_pysphs():
 
 
 def test_peers_taylor_green_quick(tmp_path):
-    """nx = 20 to t = 0.1: L1 under 0.08, twice what PySPH's ISPH reached there (0.040 against pisph's
-    0.036 on 2026-12-15): the run uses the shipped case's scheme on PySPH's initial field."""
+    """nx = 20 to t = 0.1: L1 under 0.08, twice what PySPH's ISPH reached there (0.040; pisph 0.018 with
+    the case's divergence-free source on 2026-12-15): the run uses the shipped case on PySPH's field."""
     (run,) = _quick(tmp_path, "taylor_green.py")["best"]
     assert run["resolution"] == 20 and run["particles"] == 400 and abs(run["t"] - 0.1) < 1e-9
     assert run["error"] < 0.08
