@@ -5,7 +5,7 @@ efficiency T_1 / (N T_N) measures the decomposition, not threads against process
 wall time per step (the slowest rank's), efficiency, and the shares of halo exchange + migration, PPE
 assembly and PETSc (set-up + solve) in the step. Writes benchmarks/results/scaling.json and .png.
 
-    .venv/bin/python benchmarks/scaling.py [--ranks 1,2] [--steps 10] [--repeat 2]
+    .venv/bin/python benchmarks/scaling.py [--ranks 1,2] [--steps 10] [--repeat 2] [--quick] [--out DIR]
 
 On a larger machine: --ranks 1,2,4,8,16. The run is the still tank (cases/hydrostatic_3d.toml, enlarged),
 whose PPE converges in a few iterations, so the SPH loops dominate.
@@ -28,9 +28,12 @@ ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results"
 TANK = ["geometry.length=1.2", "geometry.width=1.0", "geometry.water_depth=0.5", "geometry.height=0.56",
         "discretisation.dx=0.02"]
+#: --quick: a tank of ~3 000 particles, for a smoke test whose timings mean nothing
+SMALL_TANK = ["geometry.length=0.3", "geometry.width=0.3", "geometry.water_depth=0.2", "geometry.height=0.25",
+              "discretisation.dx=0.03"]
 
 
-def worker(steps: int, out: str) -> None:
+def worker(steps: int, out: str, tank: list[str]) -> None:
     sys.path.insert(0, str(ROOT))
     from pisph.case import load_case
     from pisph.runner import Simulation
@@ -41,7 +44,7 @@ def worker(steps: int, out: str) -> None:
         comm, mpi = world()
         tmp = mpi.bcast(tmp, root=0) if mpi is not None else tmp
         case = load_case(ROOT / "cases/hydrostatic_3d.toml",
-                         overrides=[f"output.dir={tmp + '/run'!r}", "output.log_every=100000", *TANK])
+                         overrides=[f"output.dir={tmp + '/run'!r}", "output.log_every=100000", *tank])
         sim = Simulation(case, overwrite=True, quiet=True, write_output=False)
         st, dom = sim.state, sim.domain
         sim.stepper.step(st)  # compilation and PETSc start-up stay out of the figures
@@ -71,13 +74,13 @@ def worker(steps: int, out: str) -> None:
             Path(out).write_text(json.dumps(res))
 
 
-def launch(n: int, steps: int) -> dict:
+def launch(n: int, steps: int, quick: bool) -> dict:
     env = dict(os.environ, NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1", OMPI_ALLOW_RUN_AS_ROOT="1",
                OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMPI_MCA_rmaps_base_oversubscribe="1")
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "r.json"
         cmd = ["mpirun", "--oversubscribe", "-n", str(n), sys.executable, __file__, "--worker",
-               "--steps", str(steps), "--out", str(out)]
+               "--steps", str(steps), "--worker-out", str(out)] + (["--quick"] if quick else [])
         subprocess.run(cmd, check=True, env=env, cwd=ROOT)
         return json.loads(out.read_text())
 
@@ -88,16 +91,20 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--repeat", type=int, default=2, help="interleaved repeats; the fastest of each counts "
                     "(these machines' speed drifts by up to 2.5x within an hour)")
+    ap.add_argument("--quick", action="store_true", help="a small tank, 2 steps, once: a smoke test")
+    ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--out", help=argparse.SUPPRESS)
+    ap.add_argument("--worker-out", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.worker:
-        worker(a.steps, a.out)
+        worker(a.steps, a.worker_out, SMALL_TANK if a.quick else TANK)
         return
+    if a.quick:
+        a.steps, a.repeat = 2, 1
     best: dict[int, dict] = {}
     for _ in range(a.repeat):
         for n in (int(v) for v in a.ranks.split(",")):
-            r = launch(n, a.steps)
+            r = launch(n, a.steps, a.quick)
             if n not in best or r["wall_per_step_s"] < best[n]["wall_per_step_s"]:
                 best[n] = r
     results = [best[n] for n in sorted(best)]
@@ -108,11 +115,11 @@ def main() -> None:
               f"efficiency {100 * r['efficiency']:.0f} %, halo {100 * r['halo_share']:.0f} %, "
               f"PPE assembly {100 * r['assembly_share']:.0f} %, PETSc {100 * r['petsc_share']:.0f} %; "
               f"owned {r['owned']}")
-    OUT.mkdir(parents=True, exist_ok=True)
+    a.out.mkdir(parents=True, exist_ok=True)
     meta = {"machine": os.uname().nodename, "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-            "threads_per_rank": 1}
-    (OUT / "scaling.json").write_text(json.dumps({"meta": meta, "results": results}, indent=2))
-    plot(results, OUT / "scaling.png")
+            "threads_per_rank": 1, "quick": a.quick}
+    (a.out / "scaling.json").write_text(json.dumps({"meta": meta, "results": results}, indent=2))
+    plot(results, a.out / "scaling.png")
 
 
 def plot(results, path: Path) -> None:

@@ -52,6 +52,18 @@ def test_throughput_benchmark_quick(tmp_path):
         assert min(small["peak_rss_bytes"], large["peak_rss_bytes"]) > 48 * large["particles"]
 
 
+def test_scaling_benchmark_quick(tmp_path):
+    """1 and 2 ranks (mpirun) on the same small tank: the same particles, split into two owned halves
+    that add up to them, with ghosts only when split; every share of the step within [0, 1]."""
+    one, two = _quick(tmp_path, "scaling.py")["results"]
+    assert (one["ranks"], two["ranks"]) == (1, 2) and one["particles"] == two["particles"] > 1000
+    assert sum(two["owned"]) == two["particles"] and min(two["owned"]) > 0.3 * two["particles"]
+    assert one["ghosts"] == [0] and min(two["ghosts"]) > 0
+    for r in (one, two):
+        assert r["wall_per_step_s"] > 0 and r["efficiency"] > 0
+        assert all(0 <= r[k] <= 1 for k in ("halo_share", "assembly_share", "petsc_share"))
+
+
 def test_stability_benchmark_quick(tmp_path):
     """A resting tank stays at rest for 0.1 s with either source: no stop, pressure within 2 % of
     hydrostatic (the verification case's tolerance), drift under half a spacing. The coarse dam break
