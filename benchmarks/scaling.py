@@ -75,7 +75,10 @@ def worker(steps: int, out: str, tank: list[str]) -> None:
 
 
 def launch(n: int, steps: int, quick: bool) -> dict:
-    env = dict(os.environ, NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1", OMPI_ALLOW_RUN_AS_ROOT="1",
+    # a caller that is itself an MPI process (a singleton: pytest after petsc4py's import) passes its
+    # OMPI_/PMIX_ variables on, and the nested mpirun then fails without a word: start from a clean slate
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_", "PRTE_"))}
+    env.update(NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1", OMPI_ALLOW_RUN_AS_ROOT="1",
                OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMPI_MCA_rmaps_base_oversubscribe="1")
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "r.json"
