@@ -45,6 +45,10 @@ def auto_pc(n_global: int, dim: int, ranks: int = 1) -> str:
     return "ilu" if ranks == 1 else "bjacobi"  # ILU is serial in PETSc: ILU blocks across ranks
 
 
+#: preconditioners whose set-up is a pass over the matrix: reusing them saves nothing
+CHEAP_PCS = ("jacobi", "pbjacobi", "none", "sor")
+
+
 class SolverError(RuntimeError):
     pass
 
@@ -135,9 +139,11 @@ class PressureSolver:
     def solve(self, indptr, cols, vals, b, x0, n_global: int) -> tuple:
         n = b.size
         t0 = time.perf_counter()
-        A = PETSc.Mat().createAIJ(size=((n, n_global), (n, n_global)),
-                                  csr=(indptr.astype(PETSc.IntType, copy=False),
-                                       cols.astype(PETSc.IntType, copy=False), vals), comm=self.comm)
+        # on one rank PETSc adopts the arrays as they are (no copy: 30 ms and ~0.5 kB a particle in 3D)
+        A = PETSc.Mat().createAIJWithArrays(
+            size=((n, n_global), (n, n_global)),
+            csr=(np.ascontiguousarray(indptr, PETSc.IntType), np.ascontiguousarray(cols, PETSc.IntType),
+                 np.ascontiguousarray(vals, PETSc.ScalarType)), comm=self.comm)
         A.assemble()
         bv = A.createVecLeft()
         xv = A.createVecRight()
@@ -172,6 +178,11 @@ class PressureSolver:
         A.destroy()
         bv.destroy()
         xv.destroy()
+        if self.ksp.getPC().getType() in CHEAP_PCS or self.pc_reuse <= 1:
+            # nothing worth keeping, and the KSP still holds A: released now, it is not alive next to the
+            # next step's matrix (0.75 kB a particle in 3D)
+            self.ksp.reset()
+            self._n = None
         info = SolveInfo(its, float(true_res), int(reason), t1 - t0, t2 - t1, n_global)
         if reason < 0:
             names = {v: k for k, v in vars(PETSc.KSP.ConvergedReason).items() if isinstance(v, int)}

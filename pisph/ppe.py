@@ -162,33 +162,51 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, d
         b[r] = bi
 
 
-@njit(parallel=True, cache=True)
-def _compact(raw_ptr, raw_col, raw_val, nnz, sign):
+@njit(cache=True)
+def _compact_in_place(raw_ptr, raw_col, raw_val, nnz, sign):
+    """Close the gaps between the raw rows and move each diagonal (stored first) to its sorted place, as
+    PETSc wants. In place, row after row: a row's entries only ever move left, onto entries already read,
+    so the matrix costs one buffer (the neighbour list's size), not a raw one and a compact one."""
     nrow = nnz.size
     indptr = np.zeros(nrow + 1, np.int32)
     for r in range(nrow):
-        indptr[r + 1] = indptr[r] + nnz[r]
-    cols = np.empty(indptr[-1], np.int32)
-    vals = np.empty(indptr[-1])
-    for r in prange(nrow):
-        # diagonal first in raw storage; PETSc wants sorted columns
-        dcol = raw_col[raw_ptr[r]]
-        dval = raw_val[raw_ptr[r]]
+        base = raw_ptr[r]
+        dcol = raw_col[base]
+        dval = raw_val[base]
         out = indptr[r]
         placed = False
-        for p in range(raw_ptr[r] + 1, raw_ptr[r] + nnz[r]):
-            if not placed and raw_col[p] > dcol:
-                cols[out] = dcol
-                vals[out] = sign * dval
+        for p in range(base + 1, base + nnz[r]):
+            cp = raw_col[p]
+            vp = raw_val[p]
+            if not placed and cp > dcol:
+                raw_col[out] = dcol
+                raw_val[out] = sign * dval
                 out += 1
                 placed = True
-            cols[out] = raw_col[p]
-            vals[out] = sign * raw_val[p]
+            raw_col[out] = cp
+            raw_val[out] = sign * vp
             out += 1
         if not placed:
-            cols[out] = dcol
-            vals[out] = sign * dval
-    return indptr, cols, vals
+            raw_col[out] = dcol
+            raw_val[out] = sign * dval
+            out += 1
+        indptr[r + 1] = out
+    return indptr
+
+
+@njit(parallel=True, cache=True)
+def _support_counts(x, rows, qpos, offsets, indices, r2max):
+    """Neighbours inside the kernel support of each row: a row's length bound. The Verlet list's skin
+    pairs would size the matrix buffer 40 % larger in 3D (79 entries a row for 57 on a lattice)."""
+    out = np.empty(rows.size, np.int64)
+    for r in prange(rows.size):
+        i = rows[r]
+        c = 0
+        for k in range(offsets[qpos[r]], offsets[qpos[r] + 1]):
+            if dist2(x, i, indices[k]) < r2max:
+                c += 1
+        out[r] = c
+    return out
 
 
 def assemble(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl, h, dwfac, eta2, row_start, lcorr=None,
@@ -202,7 +220,7 @@ def assemble(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl, h, dwfac, et
         lcorr = np.zeros((1, x.shape[1], x.shape[1]))
     if skip is None:
         skip = np.zeros(x.shape[0], np.bool_)
-    counts = nl.offsets[qpos + 1] - nl.offsets[qpos] + 1
+    counts = _support_counts(x, rows, qpos, nl.offsets, nl.indices, 4.0 * h * h) + 1  # + the diagonal
     raw_ptr = np.zeros(rows.size + 1, np.int64)
     np.cumsum(counts, out=raw_ptr[1:])
     raw_col = np.empty(raw_ptr[-1], np.int32)  # PETSc's own indices are 32-bit: global columns fit
@@ -211,5 +229,5 @@ def assemble(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl, h, dwfac, et
     b = np.empty(rows.size)
     _rows(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl.offsets, nl.indices, h, dwfac, eta2,
           row_start, lcorr, skip, consistent, raw_ptr, raw_col, raw_val, nnz, b)
-    indptr, cols, vals = _compact(raw_ptr, raw_col, raw_val, nnz, -1.0)
-    return indptr, cols, vals, -b
+    indptr = _compact_in_place(raw_ptr, raw_col, raw_val, nnz, -1.0)
+    return indptr, raw_col[: indptr[-1]], raw_val[: indptr[-1]], -b

@@ -121,7 +121,8 @@ class ISPHStep:
         if messages:  # on every rank, or the others would wait in the next exchange
             raise ValueError(messages[0])
         self.lcorr = np.broadcast_to(np.eye(self.dim), (st.n, self.dim, self.dim)).copy()
-        self.tau = np.zeros((st.n, self.dim, self.dim))
+        # laminar runs read no stress: a placeholder, not 9 doubles a particle
+        self.tau = np.zeros((st.n if self.sps or self.wall_function else 1, self.dim, self.dim))
         self.rebuilds += 1
 
     def _moving_rows(self):
