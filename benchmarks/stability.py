@@ -11,11 +11,20 @@ is pushed (issue "Fast and accurate, shown").
 3. dt pushed (``cfl``): the dam break with the default scheme at CFL numbers 0.25 (the case's), 0.5, 0.75
    and 1 (the most a case accepts; the viscous and force limits stay), to t = 0.6 s: how far each gets
    and the message it stops with.
-2 and 3 write DIR/stability_violent.json and .png. A run that breaks must stop with a message saying
-where and when (pisph.diagnostics): it is recorded, never hidden.
+2 and 3 write DIR/stability_violent.json and .png.
+4. High-Reynolds channel past a cylinder (``cylinder``): a 3D flume, periodic across, 0.3 m of water and
+   a pile of D = 0.25 m in a log-law current started impulsively, Re_D = U D / nu = 8e4 (U = 0.326 m/s,
+   Roulund's) and 2.5e5 (U = 1 m/s, Froude number 0.58), with SPS, laminar (no sub-grid dissipation at
+   all) and without shifting, to t = 4 s (5 D/U), dx = 0.04 m (D/dx = 6, 15 000 particles;
+   --cylinder-dx for finer): the kinetic energy, the mean and the largest speed relative to U, the
+   pressure noise, and the water particle count (inflow - outflow). Writes DIR/stability_cylinder.json
+   and .png.
+A run that breaks must stop with a message saying where and when (pisph.diagnostics): it is recorded,
+never hidden.
 
-    .venv/bin/python benchmarks/stability.py [--tests tank,dam_break,cfl] [--case cases/hydrostatic_2d.toml]
-                                             [--t-end 4] [--dam-t-end 1.5] [--quick] [--out DIR]
+    .venv/bin/python benchmarks/stability.py [--tests tank,dam_break,cfl,cylinder]
+                                             [--case cases/hydrostatic_2d.toml] [--t-end 4] [--dam-t-end 1.5]
+                                             [--cylinder-t-end 4] [--cylinder-dx 0.04] [--quick] [--out DIR]
 (DIR: benchmarks/results)
 """
 
@@ -101,6 +110,19 @@ def pressure_noise(sim, rows: np.ndarray, scale: float) -> float:
     return float(np.sqrt(np.mean((st.p[rows] - mean[pos[rows]]) ** 2)) / scale) if rows.size else 0.0
 
 
+def advance(sim, t_end: float, sample) -> str | None:
+    """Step to t_end, calling ``sample()`` after each step; a stop is returned as pisph run reports it."""
+    st, steps = sim.state, 0
+    while st.t < t_end - 1e-12:
+        try:
+            sim.stepper.step(st)
+        except (SimulationError, SolverError) as e:
+            return f"{e} (step {steps + 1}, t = {st.t:.6g} s)"
+        steps += 1
+        sample()
+    return None
+
+
 def violent(variant: str, dx: float, t_end: float, cfl: float | None = None) -> dict:
     """The dam break of cases/dam_break_2d.toml with one PPE source (and CFL number) until t_end or a stop."""
     source, _, alpha = variant.partition(":")
@@ -123,28 +145,77 @@ def violent(variant: str, dx: float, t_end: float, cfl: float | None = None) -> 
 
     e0 = energy()
     t, e_rel, noise, dts = [], [], [], []
-    failure, t0 = None, time.perf_counter()
-    while st.t < t_end - 1e-12:
-        try:
-            sim.stepper.step(st)
-        except (SimulationError, SolverError) as e:  # as pisph run reports it
-            failure = f"{e} (step {len(t) + 1}, t = {st.t:.6g} s)"
-            break
+
+    def sample():
         t.append(st.t)
         dts.append(st.dt)
         e_rel.append(energy() / e0)
         noise.append(pressure_noise(sim, fl, rho0 * G * H))
+
+    t0 = time.perf_counter()
+    failure = advance(sim, t_end, sample)
     return {"case": case.name, "source": variant, "cfl": case.time.cfl, "dx": dx, "steps": len(t),
             "wall_s": time.perf_counter() - t0, "failure": failure, "t_reached": st.t, "t": t,
             "energy_rel": e_rel, "p_noise": noise, "dt": dts}
 
 
+#: the cylinder stress test's variants: case overrides on top of CYLINDER_FLUME
+CYLINDER_VARIANTS = {
+    "sps": [],
+    "laminar": ['physics.turbulence="laminar"'],
+    "sps, no shifting": ['scheme.shifting="none"'],
+    "sps, U = 1 m/s": ["geometry.mean_velocity=1.0"],
+}
+CYLINDER_FLUME = ["geometry.length=1.6", "geometry.width=1.0", "geometry.side_walls=false",
+                  "geometry.water_depth=0.3", "geometry.cylinder_diameter=0.25", "geometry.cylinder_x=0.6",
+                  "geometry.mean_velocity=0.326", "physics.nu=1e-6"]
+# started impulsively (the case's default, the inflow profile everywhere at t = 0): the inflow ramped up
+# from rest over 1 s raises a surge at the inlet that throws particles over the 0.39 m walls within
+# 0.6-1.7 s in every variant, a gap of the inlet, not of the flow past the pile
+
+
+def cylinder(variant: str, dx: float, t_end: float) -> dict:
+    """A pile in a current at high Reynolds number (flume_3d.toml with a cylinder), one variant."""
+    overrides = [*CYLINDER_FLUME, *CYLINDER_VARIANTS[variant], f"discretisation.dx={dx}",
+                 f"time.t_end={t_end}"]
+    with tempfile.TemporaryDirectory() as tmp:
+        overrides.append(f"output.dir={tmp + '/run'!r}")
+        case = load_case(ROOT / "cases" / "flume_3d.toml", overrides=overrides)
+        sim = Simulation(case, overwrite=True, quiet=True, write_output=False)
+    st, info = sim.state, sim.scene.info
+    U, H, D = info["mean_velocity"], info["water_depth"], info["cylinder_diameter"]
+    rho0 = case.physics.rho0
+    t, ke, umean, umax, noise, count = [], [], [], [], [], []
+
+    def sample():
+        fl = np.flatnonzero(st.kind[: st.n_owned] == kinds.FLUID)
+        speed2 = np.sum(st.u[fl] ** 2, axis=1)
+        t.append(st.t)
+        ke.append(float(np.mean(speed2)) / U**2)
+        umean.append(float(np.mean(st.u[fl, 0])) / U)
+        umax.append(float(np.sqrt(speed2.max(initial=0.0))) / U)
+        noise.append(pressure_noise(sim, fl, rho0 * G * H))
+        count.append(int(fl.size))
+
+    sample()
+    t0 = time.perf_counter()
+    failure = advance(sim, t_end, sample)
+    return {"variant": variant, "dx": dx, "Re_D": U * D / case.physics.nu, "froude": U / np.sqrt(G * H),
+            "turbulence": case.physics.turbulence, "particles": int(st.n_owned), "steps": len(t) - 1,
+            "wall_s": time.perf_counter() - t0, "failure": failure, "t_reached": st.t,
+            "kept_out": int(sim.stepper.kept_out), "t": t, "ke_rel": ke, "u_mean_rel": umean,
+            "umax_rel": umax, "p_noise": noise,
+            "fluid_count": count}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--tests", default="tank,dam_break,cfl")
+    ap.add_argument("--tests", default="tank,dam_break,cfl,cylinder")
     ap.add_argument("--case", default="cases/hydrostatic_2d.toml")
     ap.add_argument("--t-end", type=float, default=4.0)
     ap.add_argument("--dam-t-end", type=float, default=1.5)
+    ap.add_argument("--cylinder-t-end", type=float, default=4.0)
+    ap.add_argument("--cylinder-dx", type=float, default=0.04)
     ap.add_argument("--sources", default=",".join(SOURCES))
     ap.add_argument("--quick", action="store_true", help="short runs of two sources, for a smoke test")
     ap.add_argument("--out", type=Path, default=OUT)
@@ -176,6 +247,43 @@ def main() -> None:
                   f"{r['steps']} steps, E/E0 {r['energy_rel'][-1] if r['t'] else 1:.3f}, max p noise "
                   f"{max(r['p_noise'], default=0):.3f} rho g H  {end}")
         _plot_violent(report, a.out / "stability_violent.png")
+    if "cylinder" in tests:
+        variants, cdx, ct = ((["sps", "laminar"], 0.06, 0.3) if a.quick
+                             else (list(CYLINDER_VARIANTS), a.cylinder_dx, a.cylinder_t_end))
+        runs = [cylinder(v, cdx, ct) for v in variants]
+        (a.out / "stability_cylinder.json").write_text(json.dumps(
+            {"date": time.strftime("%Y-%m-%d %H:%M:%S"), "runs": runs}))
+        for r in runs:
+            end = "ok" if r["failure"] is None else f"STOPPED: {r['failure'][:110]}"
+            print(f"cylinder {r['variant']:18s} Re_D {r['Re_D']:.2g}: t = {r['t_reached']:.2f} s in "
+                  f"{r['steps']} steps, {r['particles']} particles, {r['wall_s']:.0f} s; max |u|/U "
+                  f"{max(r['umax_rel']):.2f}, KE/U^2 {r['ke_rel'][-1]:.3f}, max p noise "
+                  f"{max(r['p_noise']):.3f} rho g H, water particles {r['fluid_count'][0]} -> "
+                  f"{r['fluid_count'][-1]}, kept out {r['kept_out']}  {end}")
+        _plot_cylinder(runs, a.out / "stability_cylinder.png")
+
+
+def _plot_cylinder(runs, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 4, figsize=(16, 3.6))
+    for r in runs:
+        label = f"{r['variant']} (Re_D {r['Re_D']:.1e})" + (" (stopped)" if r["failure"] else "")
+        ax[0].plot(r["t"], r["umax_rel"], label=label)
+        ax[1].plot(r["t"], r["ke_rel"], label=label)
+        ax[2].semilogy(r["t"], np.maximum(r["p_noise"], 1e-6), label=label)
+        ax[3].plot(r["t"], np.asarray(r["fluid_count"]) / r["fluid_count"][0], label=label)
+    for x, name in zip(ax, ("max |u| / U", "mean |u|^2 / U^2", "pressure noise / (rho g H)",
+                            "water particles / initial"), strict=True):
+        x.set_ylabel(name)
+        x.set_xlabel("t, s")
+    ax[0].legend(fontsize=7)
+    fig.suptitle(f"benchmarks/stability.py: flume past a cylinder, dx = {runs[0]['dx']} m", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
 
 
 def _plot_violent(report, path):

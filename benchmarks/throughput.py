@@ -86,7 +86,9 @@ def memory(case_file: str, small: list[str], large: list[str], steps: int) -> di
         res = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT)
         runs.append(json.loads(res.stdout.strip().splitlines()[-1]))
     (n0, m0), (n1, m1) = ((r["particles"], r["peak_rss_bytes"]) for r in runs)
-    return {"case": case_file, "steps": steps, "runs": runs, "bytes_per_particle_total": m1 / n1,
+    pc = [o.split("=", 1)[1].strip('"') for o in small if o.startswith("solver.pc_type=")]
+    return {"case": case_file, "pc_type": pc[0] if pc else "auto", "steps": steps, "runs": runs,
+            "bytes_per_particle_total": m1 / n1,
             "bytes_per_particle_marginal": (m1 - m0) / max(n1 - n0, 1)}
 
 
@@ -130,9 +132,14 @@ def main() -> None:
     if a.quick:
         mem = [memory("cases/hydrostatic_3d.toml", small[:2] + ["geometry.water_depth=0.2"], small, 2)]
     else:
+        tank_small = large[:2] + ["geometry.water_depth=0.25"]
+        tank_large = ["geometry.length=1.2", "geometry.width=1.2", *large[2:]]
+        # BoomerAMG, which the 3D default takes from 250 000 unknowns: hypre keeps its own copy of the
+        # matrix and its hierarchy, and the KSP the last matrix, for a preconditioner kept over steps
+        amg = ['solver.pc_type="hypre"']
         mem = [memory("cases/dam_break_2d.toml", ["discretisation.dx=0.01"], ["discretisation.dx=0.005"], 5),
-               memory("cases/hydrostatic_3d.toml", large[:2] + ["geometry.water_depth=0.25"],
-                      ["geometry.length=1.2", "geometry.width=1.2", *large[2:]], 5)]
+               memory("cases/hydrostatic_3d.toml", tank_small, tank_large, 5),
+               memory("cases/hydrostatic_3d.toml", tank_small + amg, tank_large + amg, 5)]
     meta = {"machine": platform.node(), "python": platform.python_version(), "numba_threads": _threads(),
             "date": time.strftime("%Y-%m-%d %H:%M:%S")}
     a.out.mkdir(parents=True, exist_ok=True)
@@ -147,7 +154,8 @@ def main() -> None:
     for m in mem:
         sizes = " -> ".join(f"{r['particles']} particles {r['peak_rss_bytes'] / 2**20:.0f} MiB"
                             for r in m["runs"])
-        print(f"memory {m['case']}: {sizes}: {m['bytes_per_particle_marginal']:.0f} B/particle marginal, "
+        print(f"memory {m['case']} (pc {m['pc_type']}): {sizes}: {m['bytes_per_particle_marginal']:.0f} "
+              "B/particle marginal, "
               f"{m['bytes_per_particle_total']:.0f} B/particle in all")
 
 

@@ -108,7 +108,10 @@ def build(x: np.ndarray, query: np.ndarray, candidates: np.ndarray, radius: floa
     if tie is None:
         tie = np.arange(x.shape[0], dtype=np.int64)
     cc = _cell_coords(x, np.ascontiguousarray(origin, np.float64), 1.0 / radius)
-    used = np.union1d(query, candidates)
+    in_use = np.zeros(x.shape[0], np.bool_)  # the union of rows and candidates, without a sort
+    in_use[query] = True
+    in_use[candidates] = True
+    used = np.flatnonzero(in_use)
     c0 = cc[used].min(axis=0) if used.size else np.zeros(3, np.int64)
     cc -= c0  # local cell numbers; the relative layout, hence the visiting order, is global
     ncell = (cc[used].max(axis=0) + 1) if used.size else np.ones(3, np.int64)

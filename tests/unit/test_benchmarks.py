@@ -85,6 +85,17 @@ def test_stability_benchmark_quick(tmp_path):
         assert max(r["energy_rel"]) < 1.01, (r["source"], r["cfl"], max(r["energy_rel"]))
     assert all(r["failure"] is None for r in violent["dam_break"])
     assert violent["cfl"][0]["failure"] is None
+    # the pile started impulsively at Re_D 8e4, with and without SPS: no stop, the fastest water below 3 U
+    # (potential flow peaks at 2 U beside the pile), the current's energy kept (0.8-1.2 U^2: 0.3 s is too
+    # short for the bed's friction to take much), and no water lost or piled up at the open ends
+    cyl = json.loads((tmp_path / "stability_cylinder.json").read_text())["runs"]
+    assert (tmp_path / "stability_cylinder.png").stat().st_size > 1000
+    assert [r["variant"] for r in cyl] == ["sps", "laminar"]
+    for r in cyl:
+        assert r["failure"] is None and r["t_reached"] == pytest.approx(0.3, abs=0.01), r["failure"]
+        assert r["Re_D"] == pytest.approx(8.15e4, rel=0.05)
+        assert max(r["umax_rel"]) < 3.0 and 0.8 < r["ke_rel"][-1] < 1.2, r["variant"]
+        assert abs(r["fluid_count"][-1] / r["fluid_count"][0] - 1) < 0.02, r["fluid_count"][-1]
 
 
 def test_accuracy_vs_cost_quick(tmp_path):
