@@ -15,6 +15,11 @@ from .diagnostics import SimulationError, check_finite, check_inside
 from .kernel import factors, w_array
 
 SKIN = 0.25  # Verlet skin in units of dx: lists are rebuilt when a particle moved more than half of it
+#: a rebuild inside a step cannot move particles between ranks; the next step's start migrates them when
+#: its skin is used up, or after this many steps at the latest (each particle moves at most cfl dx a step,
+#: so a rank's particles stray at most ~1 dx from its box, which the halo, built from their actual
+#: extent, covers). Migrating at every step start instead rebuilt the lists twice a step in the dam break.
+MIGRATE_EVERY = 4
 
 
 @dataclass
@@ -80,6 +85,7 @@ class ISPHStep:
         self.kept_out = 0  # particle-steps the no-penetration guard acted on (this rank)
         self.skin_checked = False
         self.unmigrated = False
+        self.migrated_at = 0
         self.nu_t = None
         self.timings: dict[str, float] = {}
 
@@ -89,6 +95,8 @@ class ISPHStep:
         indexed by particle, so no particle may change rank until the step ends."""
         self.domain.setup(st, migrate)
         self.unmigrated = not migrate
+        if migrate:
+            self.migrated_at = st.step
         self.solver.invalidate()  # the unknowns are numbered anew: the old preconditioner is permuted
         k = st.kind
         n = st.n_owned
@@ -153,9 +161,11 @@ class ISPHStep:
         dt = st.dt
         t0 = time.perf_counter()
         if self.unmigrated:
-            # particles that crossed into another rank's box last step move there now; a serial run rebuilds
-            # too, so that the skin, and the open boundaries' exchanges it times, run on the same clock
-            self.rebuild(st)
+            # particles that crossed into another rank's box move there when the lists are due anyway; a
+            # serial run rebuilds too, so that the skin, and the open boundaries' exchanges it times, run
+            # on the same clock
+            if st.step - self.migrated_at >= MIGRATE_EVERY or self._skin_used(st):
+                self.rebuild(st)
         elif not self.skin_checked:  # the open boundaries' exchange checked it at the end of the last step
             self._maybe_rebuild(st)
         self.skin_checked = False
