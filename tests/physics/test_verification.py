@@ -77,7 +77,7 @@ def koshizuka(tmp_path_factory):
 
 def test_dam_break_front_matches_mps(koshizuka):
     """Koshizuka & Oka's own MPS run solves the same incompressible problem: agree within 7.5 % up to
-    T = 2.5 at the quick resolution (L/20: 7.0 %; 4.0 % at the case's L/33), a margin of the order of the
+    T = 2.5 at the quick resolution (L/20: 7.0 %; 4.4 % at the case's L/33), a margin of the order of the
     spread between two digitisations of the same curves (~7 %, shared/data/README.md)."""
     T, Z = koshizuka
     _, rel = front_errors(T, Z, read_curve("koshizuka_oka_1996_mps.csv"), 2.5)
@@ -87,7 +87,7 @@ def test_dam_break_front_matches_mps(koshizuka):
 def test_dam_break_front_experiment(koshizuka):
     """The experiment: within 12 % up to T = 1.6 and 15 % up to T = 2.5, a regression guard, not the
     issue's target (10 % up to T = 2.5), which is a known gap: measured 8.6 % / 10.6 % at the quick
-    resolution (12.4 % up to T = 2.5 at L/33). The front
+    resolution (12.9 % up to T = 2.5 at L/33). The front
     runs ahead of the experiment for T > 1.9, as Koshizuka & Oka's own MPS run does (the test above: we
     stay within 7.5 % of it)."""
     T, Z = koshizuka
@@ -100,7 +100,7 @@ def test_dam_break_front_experiment(koshizuka):
 
 def test_dam_break_at_the_peer_resolution(tmp_path):
     """The case's own dx = 0.03 m (the PySPH comparison's) runs to t = 0.6 s (T = 2.66) and its front stays
-    within 7.5 % of the MPS run (measured 4.0 %) and 15 % of both digitisations of the experiment (12.4 %
+    within 7.5 % of the MPS run (measured 4.4 %) and 15 % of both digitisations of the experiment (12.9 %
     and 13.4 %). The "neighbours" surface layer of shifting blew this run up at t = 0.41 s."""
     T, Z = surge_front("dam_break_2d", tmp_path, quick=False)
     _, rel = front_errors(T, Z, read_curve("koshizuka_oka_1996_mps.csv"), 2.5)
