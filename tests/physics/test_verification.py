@@ -112,6 +112,16 @@ def test_dam_break_at_the_peer_resolution(tmp_path):
     assert np.max(np.abs(rel)) < 0.15, rel
 
 
+def test_dam_break_rebuilds_its_lists_once_a_step(tmp_path):
+    """Through the collapse the flow moves a fifth of a spacing a step, past the Verlet skin's half, so
+    the lists are rebuilt about once a step (at r*): at least every other step, or the skin test has gone
+    blind, and at most 1.25 times a step (measured: 137 rebuilds in 150 steps at the quick dx). Migrating
+    particles at every step start as well made it 205 (scheme.MIGRATE_EVERY)."""
+    sim = simulation("dam_break_2d", tmp_path)
+    rebuilds = sum(sim.stepper.step(sim.state).rebuilds for _ in range(150))
+    assert 75 <= rebuilds <= 1.25 * 150, rebuilds
+
+
 def test_martin_moyce_front(tmp_path):
     """Martin & Moyce (1952), a = 2.25 in: within 20 % up to T = 2.5; the early lead is the gate-opening
     time of the experiment, which the simulation does not have."""
