@@ -17,8 +17,9 @@ from .kernel import factors, w_array
 SKIN = 0.25  # Verlet skin in units of dx: lists are rebuilt when a particle moved more than half of it
 #: a rebuild inside a step cannot move particles between ranks; the next step's start migrates them when
 #: its skin is used up, or after this many steps at the latest (each particle moves at most cfl dx a step,
-#: so a rank's particles stray at most ~1 dx from its box, which the halo, built from their actual
-#: extent, covers). Migrating at every step start instead rebuilt the lists twice a step in the dam break.
+#: so a rank's particles stray at most MIGRATE_EVERY cfl dx from its box, 1 dx at the usual cfl = 0.25,
+#: which the halo, built from their actual extent, covers). Migrating at every step start instead rebuilt
+#: the lists twice a step in the dam break.
 MIGRATE_EVERY = 4
 
 
@@ -164,7 +165,7 @@ class ISPHStep:
             # particles that crossed into another rank's box move there when the lists are due anyway; a
             # serial run rebuilds too, so that the skin, and the open boundaries' exchanges it times, run
             # on the same clock
-            if st.step - self.migrated_at >= MIGRATE_EVERY or self._skin_used(st):
+            if st.step - self.migrated_at >= MIGRATE_EVERY or (not self.skin_checked and self._skin_used(st)):
                 self.rebuild(st)
         elif not self.skin_checked:  # the open boundaries' exchange checked it at the end of the last step
             self._maybe_rebuild(st)
