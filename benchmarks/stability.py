@@ -263,13 +263,23 @@ def main() -> None:
         _plot_cylinder(runs, a.out / "stability_cylinder.png")
 
 
-def _plot_cylinder(runs, path):
+def _axes(n: int):
+    """A row of n panels for the stability plots (matplotlib only when plotting)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 4, figsize=(16, 3.6))
+    return plt.subplots(1, n, figsize=(3 * n + 4, 3.6))
+
+
+def _save(fig, path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def _plot_cylinder(runs, path):
+    fig, ax = _axes(4)
     for r in runs:
         label = f"{r['variant']} (Re_D {r['Re_D']:.1e})" + (" (stopped)" if r["failure"] else "")
         ax[0].plot(r["t"], r["umax_rel"], label=label)
@@ -282,17 +292,11 @@ def _plot_cylinder(runs, path):
         x.set_xlabel("t, s")
     ax[0].legend(fontsize=7)
     fig.suptitle(f"benchmarks/stability.py: flume past a cylinder, dx = {runs[0]['dx']} m", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    _save(fig, path)
 
 
 def _plot_violent(report, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+    fig, ax = _axes(3)
     for r in report["dam_break"]:
         ax[0].plot(r["t"], r["energy_rel"], label=r["source"])
         ax[1].semilogy(r["t"], np.maximum(r["p_noise"], 1e-6), label=r["source"])
@@ -307,17 +311,11 @@ def _plot_violent(report, path):
         x.set_xlabel("t, s")
         x.legend(fontsize=7)
     fig.suptitle(f"benchmarks/stability.py, {report['date']}", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    _save(fig, path)
 
 
 def _plot(results, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+    fig, ax = _axes(3)
     for r in results:
         ax[0].semilogy(r["t"], np.maximum(r["ke_rel"], 1e-16), label=r["source"])
         ax[1].plot(r["t"], 100 * np.asarray(r["p_err"]), label=r["source"])
@@ -332,8 +330,7 @@ def _plot(results, path):
     ax[2].axhline(0.5, color="k", lw=0.5)
     ax[0].legend(fontsize=7)
     fig.suptitle(results[0]["case"])
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    _save(fig, path)
 
 
 if __name__ == "__main__":

@@ -78,16 +78,16 @@ print(json.dumps({"particles": int(sim.state.n_owned), "peak_rss_bytes": peak}))
 """
 
 
-def memory(case_file: str, small: list[str], large: list[str], steps: int) -> dict:
+def memory(case_file: str, small: list[str], large: list[str], steps: int, pc_type: str = "auto") -> dict:
     """Peak resident memory per particle at two sizes of one case: total and marginal (see the module)."""
     runs = []
-    for overrides in (small, large):
+    pc = [] if pc_type == "auto" else [f'solver.pc_type="{pc_type}"']
+    for overrides in (small + pc, large + pc):
         cmd = [sys.executable, "-c", MEMORY_CHILD, str(ROOT / case_file), str(steps), *overrides]
         res = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT)
         runs.append(json.loads(res.stdout.strip().splitlines()[-1]))
     (n0, m0), (n1, m1) = ((r["particles"], r["peak_rss_bytes"]) for r in runs)
-    pc = [o.split("=", 1)[1].strip('"') for o in small if o.startswith("solver.pc_type=")]
-    return {"case": case_file, "pc_type": pc[0] if pc else "auto", "steps": steps, "runs": runs,
+    return {"case": case_file, "pc_type": pc_type, "steps": steps, "runs": runs,
             "bytes_per_particle_total": m1 / n1,
             "bytes_per_particle_marginal": (m1 - m0) / max(n1 - n0, 1)}
 
@@ -136,10 +136,9 @@ def main() -> None:
         tank_large = ["geometry.length=1.2", "geometry.width=1.2", *large[2:]]
         # BoomerAMG, which the 3D default takes from 250 000 unknowns: hypre keeps its own copy of the
         # matrix and its hierarchy, and the KSP the last matrix, for a preconditioner kept over steps
-        amg = ['solver.pc_type="hypre"']
         mem = [memory("cases/dam_break_2d.toml", ["discretisation.dx=0.01"], ["discretisation.dx=0.005"], 5),
                memory("cases/hydrostatic_3d.toml", tank_small, tank_large, 5),
-               memory("cases/hydrostatic_3d.toml", tank_small + amg, tank_large + amg, 5)]
+               memory("cases/hydrostatic_3d.toml", tank_small, tank_large, 5, pc_type="hypre")]
     meta = {"machine": platform.node(), "python": platform.python_version(), "numba_threads": _threads(),
             "date": time.strftime("%Y-%m-%d %H:%M:%S")}
     a.out.mkdir(parents=True, exist_ok=True)
