@@ -17,28 +17,45 @@ def factors(dim: int, h: float) -> tuple[float, float]:
     return s / h**dim, s / h ** (dim + 1)
 
 
+#: floating-point licence of the pair loops: reciprocals, fused multiply-adds, reassociated sums and
+#: signed zeros, but not "no NaN / no inf", so a NaN still propagates to the run's finiteness guard
+FASTMATH = {"arcp", "contract", "reassoc", "nsz"}
+
+
+# The cubic spline as one expression over the whole support, f(q) = (2-q)_+^3 / 4 - (1-q)_+^3 with
+# (a)_+ = max(a, 0), rather than a branch on q < 1 and q < 2: a pair loop then needs no branch at all (the
+# pairs of the Verlet skin give exactly 0), and a third of its cost had been mispredicted branches.
+@njit(inline="always", cache=True)
+def _spline(r, h_inv):
+    q = r * h_inv
+    return max(2.0 - q, 0.0), max(1.0 - q, 0.0)
+
+
 @njit(inline="always", cache=True)
 def w(r, h_inv, wfac):
     """W(r, h) = sigma_d / h^d f(q)."""
-    q = r * h_inv
-    if q < 1.0:
-        return wfac * (1.0 - 1.5 * q * q + 0.75 * q * q * q)
-    if q < 2.0:
-        t = 2.0 - q
-        return wfac * 0.25 * t * t * t
-    return 0.0
+    t, s = _spline(r, h_inv)
+    return wfac * (0.25 * t * t * t - s * s * s)
 
 
 @njit(inline="always", cache=True)
 def dwdr(r, h_inv, dwfac):
     """dW/dr = sigma_d / h^(d+1) f'(q)  (<= 0)."""
-    q = r * h_inv
-    if q < 1.0:
-        return dwfac * (-3.0 * q + 2.25 * q * q)
-    if q < 2.0:
-        t = 2.0 - q
-        return -dwfac * 0.75 * t * t
-    return 0.0
+    t, s = _spline(r, h_inv)
+    return dwfac * (3.0 * s * s - 0.75 * t * t)
+
+
+@njit(inline="always", cache=True)
+def grad_factor(r, h_inv, dwfac):
+    """F(r) = W'(r) / r, so that grad_i W_ij = F r_ij; 0 for r = 0 (the self-pair, whose r_ij is 0)."""
+    return dwdr(r, h_inv, dwfac) / max(r, 1e-300)
+
+
+@njit(inline="always", cache=True)
+def w_and_grad_factor(r, h_inv, wfac, dwfac):
+    """(W(r), W'(r) / r)."""
+    t, s = _spline(r, h_inv)
+    return wfac * (0.25 * t * t * t - s * s * s), dwfac * (3.0 * s * s - 0.75 * t * t) / max(r, 1e-300)
 
 
 @njit(cache=True)
@@ -57,6 +74,13 @@ def dwdr_array(r, h, dim):
     for k in range(r.size):
         out[k] = dwdr(r[k], 1.0 / h, dwfac)
     return out
+
+
+@njit(inline="always", cache=True)
+def offset(x, i, j):
+    """r_i - r_j as three scalars (the third 0 in 2D): pair loops unroll on it instead of looping on dim."""
+    d2 = x[i, 2] - x[j, 2] if x.shape[1] == 3 else 0.0
+    return x[i, 0] - x[j, 0], x[i, 1] - x[j, 1], d2
 
 
 @njit(inline="always", cache=True)

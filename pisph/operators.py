@@ -8,46 +8,56 @@ Convention: ``r_ij = r_i - r_j``, ``u_ij = u_i - u_j``, ``grad_i W_ij = W'(r) r_
 import numpy as np
 from numba import njit, prange
 
-from .kernel import dist2, dwdr, w
+from .kernel import FASTMATH, dist2, dwdr, grad_factor, offset, w_and_grad_factor
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True)
+def volumes(mass, rho):
+    """V_j = M_j / rho_j once per pass, so that the pair loops multiply instead of dividing."""
+    return mass / rho
+
+
+@njit(parallel=True, cache=True, fastmath=FASTMATH)
 def density_rate(x, u, mass, rho, rho0, kind, query, offsets, indices, h, wfac, dwfac, rho_out, sig_out,
-                 divr_out, wet_out):
+                 divr_out, wet_out, support_out=None):
     """Summation density, Wang et al. 2018 eq. (9); the HS rate sig_i = (1/rho0_i) sum_j M_j u_ij.grad_i W_ij
     (SPEC 3.5, the exact time derivative of eq. (9)); div r = -sum_j V_j r_ij.grad_i W_ij (Lee et al. 2008);
     and ``wet_out``, the part of the summation density carried by water (fluid, TWP and buffer particles).
+    ``support_out`` (optional): the number of neighbours inside the kernel support, self included, which
+    sizes the PPE rows at these positions (``ppe.assemble``) without a pass of its own.
     """
     dim = x.shape[1]
     h_inv = 1.0 / h
     r2max = 4.0 * h * h
+    vol = volumes(mass, rho)
+    water = np.where((kind <= 1) | (kind >= 7), 1.0, 0.0)  # FLUID, TURBID, INLET, OUTLET
     for a in prange(query.size):
         i = query[a]
         s_rho = 0.0
         s_sig = 0.0
         s_divr = 0.0
         s_wet = 0.0
+        inside = 0
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
-            r2 = dist2(x, i, j)
-            if r2 >= r2max:
-                continue
-            r = np.sqrt(r2)
-            wij = mass[j] * w(r, h_inv, wfac)
+            d0, d1, d2 = offset(x, i, j)
+            r2 = d0 * d0 + d1 * d1 + d2 * d2
+            inside += r2 < r2max
+            wv, f = w_and_grad_factor(np.sqrt(r2), h_inv, wfac, dwfac)  # grad_i W_ij = f r_ij
+            wij = mass[j] * wv
             s_rho += wij
-            if kind[j] <= 1 or kind[j] >= 7:  # FLUID, TURBID, INLET, OUTLET
-                s_wet += wij
-            if r > 1e-12:
-                f = dwdr(r, h_inv, dwfac) / r  # grad_i W_ij = f r_ij
-                uij_rij = 0.0
-                for d in range(dim):
-                    uij_rij += (u[i, d] - u[j, d]) * (x[i, d] - x[j, d])
-                s_sig += mass[j] * f * uij_rij
-                s_divr -= mass[j] / rho[j] * f * r2
+            s_wet += wij * water[j]
+            uij_rij = (u[i, 0] - u[j, 0]) * d0 + (u[i, 1] - u[j, 1]) * d1
+            if dim == 3:
+                uij_rij += (u[i, 2] - u[j, 2]) * d2
+            s_sig += mass[j] * f * uij_rij
+            s_divr -= vol[j] * f * r2
         rho_out[i] = s_rho
         sig_out[i] = s_sig / rho0[i]
         divr_out[i] = s_divr
         wet_out[i] = s_wet
+        if support_out is not None:
+            support_out[i] = inside
 
 
 #: SPEC 3.2: L = I where cond(M_i) > 1e3 (a support that is nearly a line or a plane: a splash, a thin jet)
@@ -68,41 +78,33 @@ def _identity_if_ill_conditioned(out, i, m_frob2):
                 out[i, p, q] = 1.0 if p == q else 0.0
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, fastmath=FASTMATH)
 def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, skip, out):
     """CISPH kernel-gradient correction L_i = M_i^-1, M_i = sum_j V_j grad_i W_ij (x) (r_j - r_i)
     (Bonet & Lok 1999; Khayyer, Gotoh & Shao 2008). L = I where M_i is near-singular (truncated support):
     |det M_i| < det_min or cond(M_i) > COND_MAX.
-    Neighbours with ``skip[j]`` are left out. Scalar accumulators and a cofactor inverse: no allocation
+    Neighbours with ``skip[j]`` are left out, as a zero volume: a branch in the pair loop would keep it
+    from vectorising (it cost 40 %). M is symmetric, so six sums; a cofactor inverse, no allocation
     inside the particle loop.
     """
     dim = x.shape[1]
     h_inv = 1.0 / h
-    r2max = 4.0 * h * h
+    vol = np.where(skip, 0.0, volumes(mass, rho))
     for a in prange(query.size):
         i = query[a]
-        m00 = m01 = m02 = m10 = m11 = m12 = m20 = m21 = m22 = 0.0
+        m00 = m01 = m02 = m11 = m12 = m22 = 0.0
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
-            if skip[j]:
-                continue
-            d0 = x[i, 0] - x[j, 0]
-            d1 = x[i, 1] - x[j, 1]
-            d2 = x[i, 2] - x[j, 2] if dim == 3 else 0.0
+            d0, d1, d2 = offset(x, i, j)
             r2 = d0 * d0 + d1 * d1 + d2 * d2
-            if r2 >= r2max or r2 < 1e-24:
-                continue
-            r = np.sqrt(r2)
-            f = -dwdr(r, h_inv, dwfac) / r * mass[j] / rho[j]
+            f = -grad_factor(np.sqrt(r2), h_inv, dwfac) * vol[j]  # the self-pair adds f r_ij r_ij = 0
             m00 += f * d0 * d0
             m01 += f * d0 * d1
             m02 += f * d0 * d2
-            m10 += f * d1 * d0
             m11 += f * d1 * d1
             m12 += f * d1 * d2
-            m20 += f * d2 * d0
-            m21 += f * d2 * d1
             m22 += f * d2 * d2
+        m10, m20, m21 = m01, m02, m12
         if dim == 2:
             det = m00 * m11 - m01 * m10
             if abs(det) < det_min:
@@ -134,12 +136,13 @@ def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, 
                                      + m12 * m12 + m20 * m20 + m21 * m21 + m22 * m22)
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, fastmath=FASTMATH)
 def velocity_gradient(x, u, mass, rho, query, offsets, indices, h, dwfac, out):
     """du_l/dx_m |_i = sum_j V_j (u_lj - u_li) dW_ij/dx_m|_i (SPEC 4.2)."""
     dim = x.shape[1]
     h_inv = 1.0 / h
     r2max = 4.0 * h * h
+    vol = volumes(mass, rho)
     for a in prange(query.size):
         i = query[a]
         g = np.zeros((dim, dim))
@@ -148,8 +151,7 @@ def velocity_gradient(x, u, mass, rho, query, offsets, indices, h, dwfac, out):
             r2 = dist2(x, i, j)
             if r2 >= r2max or r2 < 1e-24:
                 continue
-            r = np.sqrt(r2)
-            f = dwdr(r, h_inv, dwfac) / r * mass[j] / rho[j]
+            f = grad_factor(np.sqrt(r2), h_inv, dwfac) * vol[j]
             for p in range(dim):
                 for q in range(dim):
                     g[p, q] += (u[j, p] - u[i, p]) * f * (x[i, q] - x[j, q])
@@ -164,7 +166,7 @@ def _row_dot(m, i, e, v0, v1, v2):
     return m[i, e, 0] * v0 + m[i, e, 1] * v1
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, fastmath=FASTMATH)
 def viscous_sps_accel(x, u, mass, rho, tau, query, offsets, indices, h, dwfac, nu, nu_extra, eta2, use_tau,
                       out):
     """Laminar viscosity in the Morris et al. (1997) / Shao & Lo (2003) form (SPEC 4.1, replacing the
@@ -173,44 +175,57 @@ def viscous_sps_accel(x, u, mass, rho, tau, query, offsets, indices, h, dwfac, n
     Wall and dummy particles take part with u = 0 (no-slip) and tau = 0. ``nu_extra`` (per particle, or
     empty) adds the pair viscosity (nu_extra_i + nu_extra_j)/2: the free-surface damping.
     """
-    extra = nu_extra.size > 0
     dim = x.shape[1]
     h_inv = 1.0 / h
-    r2max = 4.0 * h * h
+    nu_half = 0.5 * nu_extra if nu_extra.size > 0 else np.zeros(x.shape[0])
+    tau_rho2 = np.zeros((tau.shape[0] if use_tau else 1, dim, dim))  # tau_j / rho_j^2
+    if use_tau:
+        for j in prange(tau.shape[0]):
+            tau_rho2[j] = tau[j] / (rho[j] * rho[j])
     for a in prange(query.size):
         i = query[a]
         a0 = a1 = a2 = 0.0
-        ri2 = 1.0 / (rho[i] * rho[i])
-        for k in range(offsets[a], offsets[a + 1]):
-            j = indices[k]
-            r2 = dist2(x, i, j)
-            if r2 >= r2max or r2 < 1e-24:
-                continue
-            r = np.sqrt(r2)
-            f = dwdr(r, h_inv, dwfac) / r  # grad_i W_ij = f r_ij ; r_ij.grad_i W_ij = f r2
-            nu_ij = nu + 0.5 * (nu_extra[i] + nu_extra[j]) if extra else nu
-            c = 4.0 * mass[j] * nu_ij * f * r2 / ((rho[i] + rho[j]) * (r2 + eta2))
-            d0 = x[i, 0] - x[j, 0]
-            d1 = x[i, 1] - x[j, 1]
-            d2 = x[i, 2] - x[j, 2] if dim == 3 else 0.0
-            a0 += c * (u[i, 0] - u[j, 0])
-            a1 += c * (u[i, 1] - u[j, 1])
-            if dim == 3:
-                a2 += c * (u[i, 2] - u[j, 2])
-            if use_tau:
-                rj2 = 1.0 / (rho[j] * rho[j])
-                mf = mass[j] * f
-                a0 += mf * (_row_dot(tau, j, 0, d0, d1, d2) * rj2 + _row_dot(tau, i, 0, d0, d1, d2) * ri2)
-                a1 += mf * (_row_dot(tau, j, 1, d0, d1, d2) * rj2 + _row_dot(tau, i, 1, d0, d1, d2) * ri2)
+        nu_i = nu + nu_half[i]
+        # a laminar run's loop has no stress term at all (and no branch in it: it vectorises)
+        if use_tau:
+            for k in range(offsets[a], offsets[a + 1]):
+                j = indices[k]
+                d0, d1, d2 = offset(x, i, j)
+                r2 = d0 * d0 + d1 * d1 + d2 * d2
+                r = np.sqrt(r2)
+                c = _morris(mass[j], nu_i + nu_half[j], rho[i] + rho[j], r, r2, h_inv, dwfac, eta2)
+                mf = mass[j] * grad_factor(r, h_inv, dwfac)  # grad_i W_ij = f r_ij
+                a0 += c * (u[i, 0] - u[j, 0]) + mf * (_row_dot(tau_rho2, j, 0, d0, d1, d2)
+                                                      + _row_dot(tau_rho2, i, 0, d0, d1, d2))
+                a1 += c * (u[i, 1] - u[j, 1]) + mf * (_row_dot(tau_rho2, j, 1, d0, d1, d2)
+                                                      + _row_dot(tau_rho2, i, 1, d0, d1, d2))
                 if dim == 3:
-                    a2 += mf * (_row_dot(tau, j, 2, d0, d1, d2) * rj2 + _row_dot(tau, i, 2, d0, d1, d2) * ri2)
+                    a2 += c * (u[i, 2] - u[j, 2]) + mf * (_row_dot(tau_rho2, j, 2, d0, d1, d2)
+                                                          + _row_dot(tau_rho2, i, 2, d0, d1, d2))
+        else:
+            for k in range(offsets[a], offsets[a + 1]):
+                j = indices[k]
+                d0, d1, d2 = offset(x, i, j)
+                r2 = d0 * d0 + d1 * d1 + d2 * d2
+                c = _morris(mass[j], nu_i + nu_half[j], rho[i] + rho[j], np.sqrt(r2), r2, h_inv, dwfac, eta2)
+                a0 += c * (u[i, 0] - u[j, 0])
+                a1 += c * (u[i, 1] - u[j, 1])
+                if dim == 3:
+                    a2 += c * (u[i, 2] - u[j, 2])
         out[i, 0] = a0
         out[i, 1] = a1
         if dim == 3:
             out[i, 2] = a2
 
 
-@njit(parallel=True, cache=True)
+@njit(inline="always", cache=True)
+def _morris(mass_j, nu_ij, rho_sum, r, r2, h_inv, dwfac, eta2):
+    """The Morris pair coefficient 4 M_j nu_ij (r_ij.grad_i W_ij) / ((rho_i + rho_j)(r^2 + eta^2)), with
+    r_ij.grad_i W_ij = r W'(r): 0 for the self-pair."""
+    return 4.0 * mass_j * nu_ij * dwdr(r, h_inv, dwfac) * r / (rho_sum * (r2 + eta2))
+
+
+@njit(parallel=True, cache=True, fastmath=FASTMATH)
 def pressure_accel(x, p, mass, rho, rho0, lcorr, is_fs, skip, query, offsets, indices, h, dwfac, corrected,
                    symmetric, out):
     """-(grad P / rho)_i by the symmetric form of Wang et al. 2018 eq. (10),
@@ -219,42 +234,50 @@ def pressure_accel(x, p, mass, rho, rho0, lcorr, is_fs, skip, query, offsets, in
     ``symmetric`` false: the difference form (1/rho0_i) sum_j V_j (P_j - P_i) L_i grad_i W_ij, exact for a
     linear pressure; it divides by the reference density, because near the free surface the summation
     density is a truncation artefact (0.8 rho0 on the surface) and not the fluid's inertia.
-    Neighbours with ``skip[j]`` (dry walls, see ``ISPHStep._gradient_support``) are left out.
+    Neighbours with ``skip[j]`` (dry walls, see ``ISPHStep._gradient_support``) are left out, as a zero
+    mass (no branch in the pair loop, see ``correction_matrix``).
     """
     dim = x.shape[1]
     h_inv = 1.0 / h
-    r2max = 4.0 * h * h
+    # c_ij = (a_i + b_j) w_j F_ij: symmetric, a = P/rho^2, w = M; difference, a = -P, b = P, w = V (the
+    # 1/rho0_i after the sum): one pair loop for both forms
+    mass_kept = np.where(skip, 0.0, mass)
+    if symmetric:
+        b_p = p / (rho * rho)
+        w_p = mass_kept
+    else:
+        b_p = p
+        w_p = mass_kept / rho
     for a in prange(query.size):
         i = query[a]
-        pi = p[i] / (rho[i] * rho[i])
+        a_i = b_p[i] if symmetric else -p[i]
+        scale = 1.0 if symmetric else 1.0 / rho0[i]
         # s_own = sum_j c_ij r_ij takes L_i after the sum; only the symmetric corrected form needs each
-        # neighbour's L_j inside it (s_nbr = sum_j c_ij L_j r_ij)
+        # neighbour's L_j inside it (s_nbr = sum_j c_ij L_j r_ij), in a loop of its own
         wj = 0.5 if (corrected and symmetric and not is_fs[i]) else 0.0
         s0 = s1 = s2 = 0.0
         n0 = n1 = n2 = 0.0
-        for k in range(offsets[a], offsets[a + 1]):
-            j = indices[k]
-            if skip[j]:
-                continue
-            r2 = dist2(x, i, j)
-            if r2 >= r2max or r2 < 1e-24:
-                continue
-            r = np.sqrt(r2)
-            if symmetric:
-                c = mass[j] * (pi + p[j] / (rho[j] * rho[j])) * dwdr(r, h_inv, dwfac) / r
-            else:
-                c = mass[j] / (rho[j] * rho0[i]) * (p[j] - p[i]) * dwdr(r, h_inv, dwfac) / r
-            d0 = x[i, 0] - x[j, 0]
-            d1 = x[i, 1] - x[j, 1]
-            d2 = x[i, 2] - x[j, 2] if dim == 3 else 0.0
-            s0 += c * d0
-            s1 += c * d1
-            s2 += c * d2
-            if wj != 0.0:
+        if wj == 0.0:
+            for k in range(offsets[a], offsets[a + 1]):
+                j = indices[k]
+                d0, d1, d2 = offset(x, i, j)
+                c = (a_i + b_p[j]) * w_p[j] * grad_factor(np.sqrt(d0 * d0 + d1 * d1 + d2 * d2), h_inv, dwfac)
+                s0 += c * d0  # the self-pair adds c r_ij = 0
+                s1 += c * d1
+                s2 += c * d2
+        else:
+            for k in range(offsets[a], offsets[a + 1]):
+                j = indices[k]
+                d0, d1, d2 = offset(x, i, j)
+                c = (a_i + b_p[j]) * w_p[j] * grad_factor(np.sqrt(d0 * d0 + d1 * d1 + d2 * d2), h_inv, dwfac)
+                s0 += c * d0
+                s1 += c * d1
+                s2 += c * d2
                 n0 += c * _row_dot(lcorr, j, 0, d0, d1, d2)
                 n1 += c * _row_dot(lcorr, j, 1, d0, d1, d2)
                 if dim == 3:
                     n2 += c * _row_dot(lcorr, j, 2, d0, d1, d2)
+        s0, s1, s2 = s0 * scale, s1 * scale, s2 * scale
         if corrected:
             li = 1.0 - wj
             for e in range(dim):
@@ -281,8 +304,7 @@ def corrected_divergence(x, u, mass, rho, lcorr, query, offsets, indices, h, dwf
             r2 = dist2(x, i, j)
             if r2 >= r2max or r2 < 1e-24:
                 continue
-            r = np.sqrt(r2)
-            f = dwdr(r, h_inv, dwfac) / r * mass[j] / rho[j]
+            f = grad_factor(np.sqrt(r2), h_inv, dwfac) * mass[j] / rho[j]
             for e in range(dim):
                 g = 0.0
                 for d in range(dim):
@@ -296,7 +318,7 @@ def ppe_weight(r, r2, mass_j, rho_i, rho_j, h_inv, dwfac, eta2):
     """a_ij = -8 M_j / (rho_i + rho_j)^2 (r_ij . grad_i W_ij) / (r^2 + eta^2) >= 0: the Laplacian weight
     of Wang et al. 2018 eq. (13) with the eta^2 regulariser (SPEC 3.2)."""
     rs = rho_i + rho_j
-    return -8.0 * mass_j / (rs * rs) * dwdr(r, h_inv, dwfac) * r / (r2 + eta2)
+    return -8.0 * mass_j * dwdr(r, h_inv, dwfac) * r / (rs * rs * (r2 + eta2))  # one division a pair
 
 
 @njit(parallel=True, cache=True)

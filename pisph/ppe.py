@@ -10,7 +10,7 @@ import numpy as np
 from numba import njit, prange
 
 from . import kinds
-from .kernel import dist2, dwdr
+from .kernel import FASTMATH, grad_factor, offset
 from .operators import ppe_weight
 
 SOURCES = ("density_invariant", "divergence_free", "hs", "hs_ecs")
@@ -77,14 +77,14 @@ def _first_moment(x, mass, rho, lcorr, i, a, offsets, indices, h_inv, dwfac, eta
     c0 = c1 = c2 = 0.0
     for k in range(offsets[a], offsets[a + 1]):
         j = indices[k]
-        r2 = dist2(x, i, j)
+        d0, d1, d2 = offset(x, i, j)
+        r2 = d0 * d0 + d1 * d1 + d2 * d2
         if r2 >= r2max or r2 < 1e-24:
             continue
         aij = ppe_weight(np.sqrt(r2), r2, mass[j], rho[i], rho[j], h_inv, dwfac, eta2)
-        c0 += aij * (x[j, 0] - x[i, 0])
-        c1 += aij * (x[j, 1] - x[i, 1])
-        if dim == 3:
-            c2 += aij * (x[j, 2] - x[i, 2])
+        c0 -= aij * d0
+        c1 -= aij * d1
+        c2 -= aij * d2
     if dim == 2:
         return (lcorr[i, 0, 0] * c0 + lcorr[i, 1, 0] * c1, lcorr[i, 0, 1] * c0 + lcorr[i, 1, 1] * c1, 0.0)
     return (lcorr[i, 0, 0] * c0 + lcorr[i, 1, 0] * c1 + lcorr[i, 2, 0] * c2,
@@ -92,12 +92,11 @@ def _first_moment(x, mass, rho, lcorr, i, a, offsets, indices, h_inv, dwfac, eta
             lcorr[i, 0, 2] * c0 + lcorr[i, 1, 2] * c1 + lcorr[i, 2, 2] * c2)
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, fastmath=FASTMATH)
 def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, dwfac, eta2,
-          row_start, lcorr, skip, consistent, raw_ptr, raw_col, raw_val, nnz, b):
+          row_start, lcorr, skip, consistent, raw_ptr, raw_col, raw_val, nnz, b, overflow):
     h_inv = 1.0 / h
     r2max = 4.0 * h * h
-    dim = x.shape[1]
     for r in prange(rows.size):
         i = rows[r]
         a = qpos[r]
@@ -107,20 +106,20 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, d
         diag = 0.0
         bi = rhs_v[r]
         m = 1
+        ordered = True  # columns strictly increasing so far: nothing to sort or merge
         q0 = q1 = q2 = 0.0
         if consistent:
             q0, q1, q2 = _first_moment(x, mass, rho, lcorr, i, a, offsets, indices, h_inv, dwfac, eta2, r2max)
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
-            r2 = dist2(x, i, j)
+            d0, d1, d2 = offset(x, i, j)
+            r2 = d0 * d0 + d1 * d1 + d2 * d2
             if r2 >= r2max or r2 < 1e-24:
                 continue
             rr = np.sqrt(r2)
             aij = ppe_weight(rr, r2, mass[j], rho[i], rho[j], h_inv, dwfac, eta2)
             if consistent and not skip[j]:
-                d2 = x[i, 2] - x[j, 2] if dim == 3 else 0.0
-                qr = q0 * (x[i, 0] - x[j, 0]) + q1 * (x[i, 1] - x[j, 1]) + q2 * d2
-                aij -= mass[j] / rho[j] * dwdr(rr, h_inv, dwfac) / rr * qr
+                aij -= mass[j] / rho[j] * grad_factor(rr, h_inv, dwfac) * (q0 * d0 + q1 * d1 + q2 * d2)
             cj = col[j]
             if cj < 0:
                 bi -= aij * fix[j]
@@ -130,36 +129,49 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, d
             else:
                 bi -= aij * off[j]
                 diag -= aij
+                if base + m == raw_ptr[r + 1]:  # a support count that does not match these positions
+                    overflow[0] = True
+                    break
+                ordered = ordered and (m == 1 or cj > raw_col[base + m - 1])
                 raw_col[base + m] = cj
                 raw_val[base + m] = aij
                 m += 1
         raw_val[base] = diag
-        # merge duplicate columns (several dummies folding into one parent); rows are short
-        for p in range(base + 2, base + m):
-            cv = raw_col[p]
-            vv = raw_val[p]
-            q = p - 1
-            while q > base and raw_col[q] > cv:
-                raw_col[q + 1] = raw_col[q]
-                raw_val[q + 1] = raw_val[q]
-                q -= 1
-            raw_col[q + 1] = cv
-            raw_val[q + 1] = vv
-        w = base + 1
-        for p in range(base + 2, base + m):
-            if raw_col[p] == raw_col[w]:
-                raw_val[w] += raw_val[p]
-            else:
-                w += 1
-                raw_col[w] = raw_col[p]
-                raw_val[w] = raw_val[p]
-        cnt = w - base + 1 if m > 1 else 1
+        cnt = m
+        if not ordered:
+            cnt = _sort_and_merge(raw_col, raw_val, base, m)
         if diag == 0.0:  # isolated unknown: pin it to zero rather than hand PETSc an empty row
             raw_val[base] = -1.0  # L-space: +1 in A = -L
             cnt = 1
             bi = 0.0
         nnz[r] = cnt
         b[r] = bi
+
+
+@njit(inline="always", cache=True)
+def _sort_and_merge(raw_col, raw_val, base, m):
+    """Sort a raw row's off-diagonal entries (base + 1 .. base + m - 1) by column and merge duplicates
+    (several dummies folding into one parent); rows are short and nearly sorted. Returns the row's
+    length, diagonal included."""
+    for p in range(base + 2, base + m):
+        cv = raw_col[p]
+        vv = raw_val[p]
+        q = p - 1
+        while q > base and raw_col[q] > cv:
+            raw_col[q + 1] = raw_col[q]
+            raw_val[q + 1] = raw_val[q]
+            q -= 1
+        raw_col[q + 1] = cv
+        raw_val[q + 1] = vv
+    w = base + 1
+    for p in range(base + 2, base + m):
+        if raw_col[p] == raw_col[w]:
+            raw_val[w] += raw_val[p]
+        else:
+            w += 1
+            raw_col[w] = raw_col[p]
+            raw_val[w] = raw_val[p]
+    return w - base + 1 if m > 1 else 1
 
 
 @njit(cache=True)
@@ -203,31 +215,39 @@ def _support_counts(x, rows, qpos, offsets, indices, r2max):
         i = rows[r]
         c = 0
         for k in range(offsets[qpos[r]], offsets[qpos[r] + 1]):
-            if dist2(x, i, indices[k]) < r2max:
+            d0, d1, d2 = offset(x, i, indices[k])
+            if d0 * d0 + d1 * d1 + d2 * d2 < r2max:
                 c += 1
         out[r] = c
     return out
 
 
 def assemble(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl, h, dwfac, eta2, row_start, lcorr=None,
-             skip=None):
+             skip=None, support=None):
     """CSR (indptr, global cols, values) and b of A P = b, A = -L, b = -RHS, for the owned unknowns
     ``rows`` (particle indices, in row order); ``qpos[r]`` is the row of ``rows[r]`` in ``nl``.
     With ``lcorr`` (the correction matrices L_i, built without the neighbours flagged in ``skip``) the
-    Laplacian is the first-order consistent one."""
+    Laplacian is the first-order consistent one. ``support`` (per particle, self included), when the
+    density pass at these positions counted it, spares the pass that sizes the rows."""
     consistent = lcorr is not None
     if not consistent:
         lcorr = np.zeros((1, x.shape[1], x.shape[1]))
     if skip is None:
         skip = np.zeros(x.shape[0], np.bool_)
-    counts = _support_counts(x, rows, qpos, nl.offsets, nl.indices, 4.0 * h * h) + 1  # + the diagonal
+    if support is None:
+        support = np.zeros(x.shape[0], np.int64)
+        support[rows] = _support_counts(x, rows, qpos, nl.offsets, nl.indices, 4.0 * h * h)
+    counts = support[rows] + 1  # + the diagonal
     raw_ptr = np.zeros(rows.size + 1, np.int64)
     np.cumsum(counts, out=raw_ptr[1:])
     raw_col = np.empty(raw_ptr[-1], np.int32)  # PETSc's own indices are 32-bit: global columns fit
     raw_val = np.empty(raw_ptr[-1])
     nnz = np.empty(rows.size, np.int64)
     b = np.empty(rows.size)
+    overflow = np.zeros(1, np.bool_)
     _rows(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl.offsets, nl.indices, h, dwfac, eta2,
-          row_start, lcorr, skip, consistent, raw_ptr, raw_col, raw_val, nnz, b)
+          row_start, lcorr, skip, consistent, raw_ptr, raw_col, raw_val, nnz, b, overflow)
+    if overflow[0]:
+        raise ValueError("ppe.assemble: a row has more neighbours inside the support than `support` gives")
     indptr = _compact_in_place(raw_ptr, raw_col, raw_val, nnz, -1.0)
     return indptr, raw_col[: indptr[-1]], raw_val[: indptr[-1]], -b

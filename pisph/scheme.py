@@ -39,6 +39,7 @@ class Work:
     x_star: np.ndarray  # r* of the moving particles
     dt: float
     u_src: np.ndarray | None = None  # the velocity the PPE source reads
+    support: np.ndarray | None = None  # neighbours inside the kernel support at r* (sizes the PPE rows)
 
 
 @dataclass
@@ -180,6 +181,7 @@ class ISPHStep:
         t0 = self._tic("forces", t0)
         fs, n_fs, pin = self._free_surface(st, wk)
         self._gradient_support(st, wk, fs)
+        self._tic("forces", t0)  # the free surface and the correction matrix (a tenth of a 3D step)
         sinfo, n_glob = self._pressure(st, wk, fs, n_fs, pin, dt)
         t0 = time.perf_counter()
         self._correct(st, wk, fs, dt)
@@ -292,6 +294,7 @@ class ISPHStep:
         rows = self.rows
         rho_s = st.rho.copy()
         wk.sig_s, wk.divr, wk.wet = np.zeros(st.n), np.zeros(st.n), np.zeros(st.n)
+        wk.support = np.zeros(st.n, np.int64)
         u_src = st.u
         if self.hydrostatic_neumann:
             # the dummies' hydrostatic offset already is the Neumann condition dP/dn = rho0 g.n; the
@@ -299,7 +302,7 @@ class ISPHStep:
             u_src = st.u.copy()
             u_src[kinds.mask(st.kind, kinds.MOVING)] -= wk.dt * self.g
         operators.density_rate(st.x, u_src, st.mass, st.rho, st.rho0, st.kind, rows, nl.offsets, nl.indices,
-                               self.h, self.wfac, self.dwfac, rho_s, wk.sig_s, wk.divr, wk.wet)
+                               self.h, self.wfac, self.dwfac, rho_s, wk.sig_s, wk.divr, wk.wet, wk.support)
         st.rho[rows] = rho_s[rows]
         dom.refresh(st, ("rho",))
         wk.u_src = u_src
@@ -389,7 +392,7 @@ class ISPHStep:
             rhs -= dom.allreduce(float(rhs.sum())) / max(n_glob, 1)
         indptr, cols, vals, b = ppe.assemble(st.x, st.mass, st.rho, col, off, fix, rhs, u, qpos[u], nl,
                                              self.h, self.dwfac, self.eta2, row_start,
-                                             self.lcorr if self.consistent else None, self.skip)
+                                             self.lcorr if self.consistent else None, self.skip, wk.support)
         self._tic("ppe_assembly", t0)
         sol, sinfo = self.solver.solve(indptr, cols, vals, b, st.p[u], n_glob)
         self.timings["petsc_setup"] = self.timings.get("petsc_setup", 0.0) + sinfo.setup_s

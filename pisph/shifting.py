@@ -4,9 +4,9 @@ coefficient of Skillen et al. (2013), D = A h |u| dt (SPEC 8). Off in paper-fait
 import numpy as np
 from numba import njit, prange
 
-from .kernel import dist2, dwdr, w
+from .kernel import offset, w, w_and_grad_factor
 
-TENSILE_R, TENSILE_N = 0.2, 4  # Lind et al. 2012 (Manchester ISPH defaults)
+TENSILE_R, TENSILE_N = 0.2, 4  # Lind et al. 2012 (Manchester ISPH defaults); _shift squares twice
 MAX_SHIFT = 0.1  # cap per step, in units of dx
 #: the largest diffusion coefficient, in h^2: Lind et al.'s own A h^2 with A = 0.5. Above it the shift, an
 #: explicit diffusion step of the particle concentration, amplifies a particle's offset instead of damping
@@ -21,7 +21,8 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
     dim = x.shape[1]
     h_inv = 1.0 / h
     r2max = 4.0 * h * h
-    w_dx = w(dx, h_inv, wfac)
+    w_dx_inv = 1.0 / w(dx, h_inv, wfac)
+    vol = mass / rho
     for a in prange(rows.size):
         i = rows[a]
         gc = np.zeros(dim)
@@ -29,17 +30,20 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
         near = is_fs[i]
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
-            r2 = dist2(x, i, j)
+            r_ij = offset(x, i, j)
+            r2 = r_ij[0] * r_ij[0] + r_ij[1] * r_ij[1] + r_ij[2] * r_ij[2]
             if r2 >= r2max or r2 < 1e-24:
                 continue
             near = near or (with_layer and is_fs[j])
-            r = np.sqrt(r2)
-            vf = mass[j] / rho[j] * dwdr(r, h_inv, dwfac) / r
-            ten = 1.0 + TENSILE_R * (w(r, h_inv, wfac) / w_dx) ** TENSILE_N
+            wv, f = w_and_grad_factor(np.sqrt(r2), h_inv, wfac, dwfac)
+            vf = vol[j] * f
+            ww = wv * w_dx_inv
+            ww *= ww
+            ten = 1.0 + TENSILE_R * ww * ww  # TENSILE_N = 4
             for d in range(dim):
-                gc[d] += vf * ten * (x[i, d] - x[j, d])
+                gc[d] += vf * ten * r_ij[d]
                 for e in range(dim):
-                    gu[d, e] += (u[j, d] - u[i, d]) * vf * (x[i, e] - x[j, e])
+                    gu[d, e] += (u[j, d] - u[i, d]) * vf * r_ij[e]
         umag = 0.0
         for d in range(dim):
             umag += u[i, d] * u[i, d]

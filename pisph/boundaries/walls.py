@@ -4,7 +4,7 @@ wall particle's normal (numba)."""
 import numpy as np
 from numba import njit, prange
 
-from ..kernel import w
+from ..kernel import offset, w
 
 #: the closest a fluid particle may come to a wall particle along its normal, in dx: a wall particle sits
 #: on the boundary and the fluid's own particles start half a spacing off it
@@ -27,45 +27,46 @@ def keep_out(x, u, normal, kind, rows, offsets, indices, dx, erodible, moved):
     gap = MIN_GAP * dx
     for a in prange(rows.size):
         i = rows[a]
-        shift = np.zeros(dim)
-        up = np.zeros(dim)
-        up[dim - 1] = 1.0
+        s0 = s1 = s2 = 0.0  # the shift so far (no array per particle: most rows see no wall)
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
             if kind[j] != 2 and kind[j] != 4:  # WALL, BED
                 continue
             column = erodible and kind[j] == 4
-            nj = up if column else normal[j]
-            nn = 0.0
-            for d in range(dim):
-                nn += nj[d] * nj[d]
-            if nn < 0.25:
+            if column:
+                n0, n1, n2 = 0.0, 0.0, 1.0
+                if dim == 2:
+                    n0, n1, n2 = 0.0, 1.0, 0.0
+            else:
+                n0, n1 = normal[j, 0], normal[j, 1]
+                n2 = normal[j, 2] if dim == 3 else 0.0
+            if n0 * n0 + n1 * n1 + n2 * n2 < 0.25:
                 continue
-            dn = 0.0
-            for d in range(dim):
-                dn += (x[i, d] + shift[d] - x[j, d]) * nj[d]
+            d0, d1, d2 = offset(x, i, j)
+            d0 += s0
+            d1 += s1
+            d2 += s2
+            dn = d0 * n0 + d1 * n1 + d2 * n2
             if dn >= gap or dn < (-0.5 if column else -2.0) * dx:  # beside a higher column is not in it
                 continue
-            lat = 0.0
-            for d in range(dim):
-                t = x[i, d] + shift[d] - x[j, d] - dn * nj[d]
-                lat += t * t
-            if lat > 0.64 * dx * dx:  # 0.8 dx: every point over a square lattice (0.71 dx) and its seams
+            t0, t1, t2 = d0 - dn * n0, d1 - dn * n1, d2 - dn * n2
+            if t0 * t0 + t1 * t1 + t2 * t2 > 0.64 * dx * dx:  # 0.8 dx: a square lattice (0.71 dx), seams
                 continue
             if not column:
-                for d in range(dim):
-                    shift[d] += (gap - dn) * nj[d]
-            un = 0.0
-            for d in range(dim):
-                un += u[i, d] * nj[d]
+                s0 += (gap - dn) * n0
+                s1 += (gap - dn) * n1
+                s2 += (gap - dn) * n2
+            un = u[i, 0] * n0 + u[i, 1] * n1 + (u[i, 2] * n2 if dim == 3 else 0.0)
             if un < 0.0:
-                for d in range(dim):
-                    u[i, d] -= un * nj[d]
-        s = 0.0
-        for d in range(dim):
-            x[i, d] += shift[d]
-            s += shift[d] * shift[d]
-        moved[i] = np.sqrt(s)
+                u[i, 0] -= un * n0
+                u[i, 1] -= un * n1
+                if dim == 3:
+                    u[i, 2] -= un * n2
+        x[i, 0] += s0
+        x[i, 1] += s1
+        if dim == 3:
+            x[i, 2] += s2
+        moved[i] = np.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
 
 
 @njit(inline="always", cache=True)
