@@ -332,3 +332,26 @@ def test_consistent_laplacian_exact_for_hydrostatic_pressure(laplacian):
         assert np.abs(residual).max() < 1e-9 * scale
     else:
         assert np.abs(residual[below_surface]).max() > 0.02 * scale
+
+
+def test_rows_sized_by_the_density_pass():
+    """The step sizes the matrix rows by the density pass's count of neighbours inside the support
+    (``support``) instead of a pass of its own: the same CSR, bit for bit; a count that is short of what
+    the positions hold stops with an error instead of writing past the row (memory corruption)."""
+    x, mass, rho, col, off, fix, rhs, rows, dwfac = with_isolated_unknown()
+    npart = x.shape[0]
+    nl = neighbours.build(x, np.arange(npart), np.arange(npart), 2.4 * H)  # a Verlet skin, as in a run
+    wfac, _ = kernel.factors(2, H)
+    support = np.zeros(npart, np.int64)
+    out = [np.zeros(npart) for _ in range(4)]
+    kind = np.zeros(npart, np.int8)
+    operators.density_rate(x, np.zeros_like(x), mass, rho, rho, kind, nl.query, nl.offsets, nl.indices, H,
+                           wfac, dwfac, *out, support)
+    own = ppe.assemble(x, mass, rho, col, off, fix, rhs, rows, rows, nl, H, dwfac, ETA2, 0)
+    counted = ppe.assemble(x, mass, rho, col, off, fix, rhs, rows, rows, nl, H, dwfac, ETA2, 0,
+                           support=support)
+    for u, v in zip(own, counted, strict=True):
+        np.testing.assert_array_equal(u, v)
+    with pytest.raises(ValueError, match="more neighbours inside the support"):
+        ppe.assemble(x, mass, rho, col, off, fix, rhs, rows, rows, nl, H, dwfac, ETA2, 0,
+                     support=np.maximum(support - 3, 0))
