@@ -177,7 +177,12 @@ def viscous_sps_accel(x, u, mass, rho, tau, query, offsets, indices, h, dwfac, n
     """
     dim = x.shape[1]
     h_inv = 1.0 / h
-    nu_half = 0.5 * nu_extra if nu_extra.size > 0 else np.zeros(x.shape[0])
+    # each array bound once and filled in place: numba 0.68's parallel array analysis miscompiles a
+    # variable rebound to an array of another shape (np.zeros((1, d, d)), then tau / rho^2 under an if,
+    # read back garbage in the prange loop)
+    nu_half = np.zeros(x.shape[0])
+    if nu_extra.size > 0:
+        nu_half[:] = 0.5 * nu_extra
     tau_rho2 = np.zeros((tau.shape[0] if use_tau else 1, dim, dim))  # tau_j / rho_j^2
     if use_tau:
         for j in prange(tau.shape[0]):
@@ -241,13 +246,13 @@ def pressure_accel(x, p, mass, rho, rho0, lcorr, is_fs, skip, query, offsets, in
     h_inv = 1.0 / h
     # c_ij = (a_i + b_j) w_j F_ij: symmetric, a = P/rho^2, w = M; difference, a = -P, b = P, w = V (the
     # 1/rho0_i after the sum): one pair loop for both forms
-    mass_kept = np.where(skip, 0.0, mass)
+    # one binding each, filled in place (see viscous_sps_accel on numba's array analysis)
+    w_p = np.where(skip, 0.0, mass)
+    b_p = p.copy()
     if symmetric:
-        b_p = p / (rho * rho)
-        w_p = mass_kept
+        b_p /= rho * rho
     else:
-        b_p = p
-        w_p = mass_kept / rho
+        w_p /= rho
     for a in prange(query.size):
         i = query[a]
         a_i = b_p[i] if symmetric else -p[i]
