@@ -25,7 +25,11 @@ SEDIMENT = (BED, BED_DUMMY, DORMANT)  # the erodible bed's layers, relabelled as
 
 
 def mask(kind: np.ndarray, kinds) -> np.ndarray:
-    return np.isin(kind, np.asarray(kinds, dtype=np.int8))
+    """kind in kinds, elementwise: a lookup table indexed by the kind (np.isin sorted the array, and a
+    step calls this about ten times)."""
+    table = np.zeros(256, np.bool_)
+    table[np.asarray(kinds, dtype=np.int64)] = True
+    return table[np.asarray(kind).astype(np.uint8, copy=False)]
 
 
 #: relative cost of a particle in a step, for the load balance: fluid rows run every pair loop, wall rows

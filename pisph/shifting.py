@@ -25,13 +25,14 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
     vol = mass / rho
     for a in prange(rows.size):
         i = rows[a]
-        gc = np.zeros(dim)
-        gu = np.zeros((dim, dim))
+        # grad C and grad u as scalars (no arrays per particle); their third row and column stay 0 in 2D
+        c0 = c1 = c2 = 0.0
+        g00 = g01 = g02 = g10 = g11 = g12 = g20 = g21 = g22 = 0.0
         near = is_fs[i]
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
-            r_ij = offset(x, i, j)
-            r2 = r_ij[0] * r_ij[0] + r_ij[1] * r_ij[1] + r_ij[2] * r_ij[2]
+            d0, d1, d2 = offset(x, i, j)
+            r2 = d0 * d0 + d1 * d1 + d2 * d2
             if r2 >= r2max or r2 < 1e-24:
                 continue
             near = near or (with_layer and is_fs[j])
@@ -39,33 +40,45 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
             vf = vol[j] * f
             ww = wv * w_dx_inv
             ww *= ww
-            ten = 1.0 + TENSILE_R * ww * ww  # TENSILE_N = 4
-            for d in range(dim):
-                gc[d] += vf * ten * r_ij[d]
-                for e in range(dim):
-                    gu[d, e] += (u[j, d] - u[i, d]) * vf * r_ij[e]
-        umag = 0.0
-        for d in range(dim):
-            umag += u[i, d] * u[i, d]
-        dr = -min(coeff * h * np.sqrt(umag) * dt, MAX_DIFFUSION * h * h) * gc
+            cv = vf * (1.0 + TENSILE_R * ww * ww)  # TENSILE_N = 4
+            c0 += cv * d0
+            c1 += cv * d1
+            c2 += cv * d2
+            e0, e1 = (u[j, 0] - u[i, 0]) * vf, (u[j, 1] - u[i, 1]) * vf
+            e2 = (u[j, 2] - u[i, 2]) * vf if dim == 3 else 0.0
+            g00 += e0 * d0
+            g01 += e0 * d1
+            g02 += e0 * d2
+            g10 += e1 * d0
+            g11 += e1 * d1
+            g12 += e1 * d2
+            g20 += e2 * d0
+            g21 += e2 * d1
+            g22 += e2 * d2
+        umag = u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + (u[i, 2] * u[i, 2] if dim == 3 else 0.0)
+        scale = -min(coeff * h * np.sqrt(umag) * dt, MAX_DIFFUSION * h * h)
+        r0, r1, r2_ = scale * c0, scale * c1, scale * c2
         # keep only the tangential part at and (with_layer) next to the surface (normal -grad C): the
         # truncated support's grad C would otherwise push the layer under the surface down, against the
         # projection pushing it back, a standing w of ~g dt that the flume's free surface does not survive;
         # a splashing surface instead needs that layer's normal shift to stay ordered
         if near:
-            nn = np.sqrt(np.sum(gc * gc))
+            nn = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
             if nn > 0:
-                nv = gc / nn
-                dr -= np.sum(dr * nv) * nv
-        mag = np.sqrt(np.sum(dr * dr))
+                n0, n1, n2 = c0 / nn, c1 / nn, c2 / nn
+                along = r0 * n0 + r1 * n1 + r2_ * n2
+                r0, r1, r2_ = r0 - along * n0, r1 - along * n1, r2_ - along * n2
+        mag = np.sqrt(r0 * r0 + r1 * r1 + r2_ * r2_)
         if mag > MAX_SHIFT * dx:
-            dr *= MAX_SHIFT * dx / mag
-        dr_out[i] = dr
-        for d in range(dim):
-            s = 0.0
-            for e in range(dim):
-                s += gu[d, e] * dr[e]
-            du_out[i, d] = s
+            cap = MAX_SHIFT * dx / mag
+            r0, r1, r2_ = r0 * cap, r1 * cap, r2_ * cap
+        dr_out[i, 0] = r0
+        dr_out[i, 1] = r1
+        du_out[i, 0] = g00 * r0 + g01 * r1 + g02 * r2_
+        du_out[i, 1] = g10 * r0 + g11 * r1 + g12 * r2_
+        if dim == 3:
+            dr_out[i, 2] = r2_
+            du_out[i, 2] = g20 * r0 + g21 * r1 + g22 * r2_
 
 
 def shift(step, st, fs) -> None:
