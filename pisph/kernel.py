@@ -54,9 +54,8 @@ def grad_factor(r, h_inv, dwfac):
 
 @njit(inline="always", cache=True)
 def w_and_grad_factor(r, h_inv, wfac, dwfac):
-    """(W(r), W'(r) / r)."""
-    t, s = _spline(r, h_inv)
-    return wfac * (0.25 * t * t * t - s * s * s), dwfac * (3.0 * s * s - 0.75 * t * t) / max(r, 1e-300)
+    """(W(r), W'(r) / r): inlined, the two share one evaluation of the spline's terms."""
+    return w(r, h_inv, wfac), grad_factor(r, h_inv, dwfac)
 
 
 @njit(cache=True)

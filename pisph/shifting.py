@@ -6,7 +6,7 @@ from numba import njit, prange
 
 from .kernel import offset, w, w_and_grad_factor
 
-TENSILE_R, TENSILE_N = 0.2, 4  # Lind et al. 2012 (Manchester ISPH defaults); _shift squares twice
+TENSILE_R, TENSILE_N = 0.2, 4  # Lind et al. 2012 (Manchester ISPH defaults)
 MAX_SHIFT = 0.1  # cap per step, in units of dx
 #: the largest diffusion coefficient, in h^2: Lind et al.'s own A h^2 with A = 0.5. Above it the shift, an
 #: explicit diffusion step of the particle concentration, amplifies a particle's offset instead of damping
@@ -38,9 +38,7 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
             near = near or (with_layer and is_fs[j])
             wv, f = w_and_grad_factor(np.sqrt(r2), h_inv, wfac, dwfac)
             vf = vol[j] * f
-            ww = wv * w_dx_inv
-            ww *= ww
-            cv = vf * (1.0 + TENSILE_R * ww * ww)  # TENSILE_N = 4
+            cv = vf * (1.0 + TENSILE_R * (wv * w_dx_inv) ** TENSILE_N)  # an integer power: multiplications
             c0 += cv * d0
             c1 += cv * d1
             c2 += cv * d2
