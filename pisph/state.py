@@ -43,6 +43,9 @@ class ParticleState:
     step: int = 0
     dt: float = 0.0
     extra: dict = field(default_factory=dict)  # scalars a module needs to carry through restarts
+    # small arrays a module carries through restarts, the same on every rank (not per particle: they do
+    # not migrate), e.g. where the erosion picked its TWPs up
+    tables: dict = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -72,7 +75,8 @@ class ParticleState:
     def copy(self) -> ParticleState:
         arrays = {k: v.copy() for k, v in self.arrays().items()}
         return ParticleState(dim=self.dim, n_owned=self.n_owned, t=self.t, step=self.step, dt=self.dt,
-                             extra=dict(self.extra), **arrays)
+                             extra=dict(self.extra), tables={k: v.copy() for k, v in self.tables.items()},
+                             **arrays)
 
     def check(self) -> None:
         n = self.n

@@ -34,6 +34,12 @@ def check_scalars(what: str, d: dict) -> None:
             raise TypeError(f"checkpoint {what}[{k!r}] = {v!r}: only str keys and scalar values are stored")
 
 
+def check_tables(tables: dict) -> None:
+    for k, v in tables.items():
+        if not isinstance(k, str) or not isinstance(v, np.ndarray) or v.dtype.kind not in "biuf":
+            raise TypeError(f"checkpoint tables[{k!r}]: only str keys and numeric numpy arrays are stored")
+
+
 def write_checkpoint(run_dir, state: ParticleState, meta: dict, keep: int = 2, domain=None) -> Path:
     """Write ``checkpoints/ckpt_{step:08d}.h5``, point ``checkpoints/latest`` at it, prune to ``keep``.
     Under MPI (``domain`` of several ranks) every rank writes its owned particles into the one file,
@@ -43,6 +49,7 @@ def write_checkpoint(run_dir, state: ParticleState, meta: dict, keep: int = 2, d
         raise ValueError("keep must be at least 1")
     check_scalars("extra", state.extra)
     check_scalars("meta", meta)
+    check_tables(state.tables)
     ckdir = Path(run_dir) / CKPT_DIR
     path = ckdir / f"ckpt_{state.step:08d}.h5"
     parallel = domain is not None and domain.size > 1
@@ -76,6 +83,18 @@ def fill(f: h5py.File, state: ParticleState, meta: dict) -> None:
     # separate groups keep user keys from colliding with the header attributes
     f.create_group("extra").attrs.update(state.extra)
     f.create_group("meta").attrs.update(meta)
+    write_tables(f, state.tables)
+
+
+def write_tables(f: h5py.File, tables: dict, writer: bool = True) -> None:
+    """``state.tables`` in group "tables". Under MPI every rank creates the datasets (collective) and
+    only ``writer`` fills them: the tables are the same on every rank."""
+    g = f.create_group("tables")
+    for name, a in tables.items():
+        d = g.create_dataset(name, shape=a.shape, dtype=a.dtype)
+        if writer:
+            d[...] = a
+        d.attrs["crc32"] = crc32(a)
 
 
 def write_parallel_checkpoint(path: Path, state: ParticleState, meta: dict, domain) -> None:
@@ -97,6 +116,7 @@ def write_parallel_checkpoint(path: Path, state: ParticleState, meta: dict, doma
             f.attrs.update(header_attrs(state, total))
             f.create_group("extra").attrs.update(state.extra)
             f.create_group("meta").attrs.update(meta)
+            write_tables(f, state.tables, writer=domain.rank == 0)
         commit_on_root(comm, tmp, path)
     except BaseException:
         if domain.rank == 0:
@@ -158,8 +178,20 @@ def load(f: h5py.File, path: Path) -> tuple[ParticleState, dict]:
     dim, n = int(f.attrs["dim"]), int(f.attrs["n"])
     arrays = {name: load_field(f, path, name, n, dim) for name in FIELDS}
     state = ParticleState(dim=dim, n_owned=n, t=float(f.attrs["t"]), step=int(f.attrs["step"]),
-                          dt=float(f.attrs["dt"]), extra=attr_dict(f["extra"].attrs), **arrays)
+                          dt=float(f.attrs["dt"]), extra=attr_dict(f["extra"].attrs),
+                          tables=load_tables(f, path), **arrays)
     return state, attr_dict(f["meta"].attrs)
+
+
+def load_tables(f: h5py.File, path: Path) -> dict:
+    """The "tables" group; a checkpoint written before tables existed has none."""
+    tables = {}
+    for name, d in f.get("tables", {}).items():
+        a = d[()]
+        if "crc32" not in d.attrs or crc32(a) != int(d.attrs["crc32"]):
+            raise CheckpointError(f"checkpoint {path}: checksum mismatch in table {name!r} (corrupt file)")
+        tables[name] = a
+    return tables
 
 
 def check_header(f: h5py.File, path: Path) -> None:

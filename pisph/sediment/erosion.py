@@ -26,6 +26,8 @@ DUMMY_RADIUS = 2.4
 #: an interface particle more than this (in dx) under the mean height of the interface round it lies in a
 #: pit: its normal is vertical
 PIT_SAG = 0.5
+#: the ``st.tables`` keys of the TWPs' pick-up memory (``Erosion.born``)
+BORN_GID, BORN_X = "twp_born_gid", "twp_born_x"
 
 
 def twp_density(sed, dx: float, rho_w: float) -> float:
@@ -91,10 +93,6 @@ class Erosion:
         diameter = case.geometry.params.get("cylinder_diameter")
         self.pile_radius = 0.5 * diameter if self.dim == 3 and diameter is not None else None
         self.shear_law, self.slope_law = SHEAR_LAWS[sed.bed_shear], SLOPE_LAWS[sed.slope_correction]
-        # where each TWP of this run was picked up (global ids, sorted): one settles only once it has
-        # travelled a spacing, or every new TWP, which shields the interface under it, would settle back
-        self.born_gid = np.zeros(0, np.int64)
-        self.born_x = np.zeros((0, self.dim))
         self.tau_b = self.ratio = None
 
     def summary(self) -> str:
@@ -149,7 +147,7 @@ class Erosion:
         self._to_turbid(st, go)
         self._to_bed(st, settle)
         if self.sed.deposition:
-            self._remember(np.concatenate(self.domain.allgather(st.gid[go].copy())),
+            self._remember(st, np.concatenate(self.domain.allgather(st.gid[go].copy())),
                            np.concatenate(self.domain.allgather(st.x[go].copy())))
         changed = np.concatenate([go, settle])
         fresh = np.concatenate(self.domain.allgather(st.x[changed].copy()))
@@ -178,10 +176,11 @@ class Erosion:
         on = np.full(rows.size, -1, np.int64)
         bed.settling(st.x, st.kind, tau, rows, off, stepper.nl.indices, self.dx, self.rho_w * self.w_s**2, on)
         cand, support = rows[on >= 0], on[on >= 0]
-        if self.born_gid.size:
-            pos = np.minimum(np.searchsorted(self.born_gid, st.gid[cand]), self.born_gid.size - 1)
-            known = self.born_gid[pos] == st.gid[cand]
-            moved = np.linalg.norm(st.x[cand] - self.born_x[pos], axis=1) >= self.dx
+        born_gid, born_x = self.born(st)
+        if born_gid.size:
+            pos = np.minimum(np.searchsorted(born_gid, st.gid[cand]), born_gid.size - 1)
+            known = born_gid[pos] == st.gid[cand]
+            moved = np.linalg.norm(st.x[cand] - born_x[pos], axis=1) >= self.dx
             cand, support = cand[~known | moved], support[~known | moved]
         # one deposit per column and step, on any rank count: the lowest TWP id wins a contested site
         pairs = np.concatenate(self.domain.allgather(np.column_stack([st.gid[support], st.gid[cand]])))
@@ -195,13 +194,21 @@ class Erosion:
         st.x[cand, -1] += self.dx
         return cand
 
-    def _remember(self, gid, x) -> None:
+    def born(self, st) -> tuple[np.ndarray, np.ndarray]:
+        """Where each TWP of this run was picked up (global ids, sorted, and positions): one settles only
+        once it has travelled a spacing, or every new TWP, which shields the interface under it, would
+        settle back. Kept in ``st.tables``, the same on every rank, so that a restart remembers them."""
+        return (st.tables.get(BORN_GID, np.zeros(0, np.int64)),
+                st.tables.get(BORN_X, np.zeros((0, self.dim))))
+
+    def _remember(self, st, gid, x) -> None:
         """Where the TWPs ``gid`` were picked up now; a re-eroded deposit's earlier pick-up is forgotten (a
         stale one let it settle straight back: one particle eroded and redeposited on every check)."""
-        keep = ~np.isin(self.born_gid, gid)
-        order = np.argsort(np.concatenate([self.born_gid[keep], gid]), kind="stable")
-        self.born_gid = np.concatenate([self.born_gid[keep], gid])[order]
-        self.born_x = np.concatenate([self.born_x[keep], x])[order]
+        born_gid, born_x = self.born(st)
+        keep = ~np.isin(born_gid, gid)
+        order = np.argsort(np.concatenate([born_gid[keep], gid]), kind="stable")
+        st.tables[BORN_GID] = np.concatenate([born_gid[keep], gid])[order]
+        st.tables[BORN_X] = np.concatenate([born_x[keep], x])[order]
 
     def _to_bed(self, st, settle) -> None:
         """TWP -> interface particle where it is: the bed particle's mass and density again, at rest."""

@@ -56,6 +56,20 @@ def test_distributed_checkpoint_restarts_serially(tmp):
     assert_close(by_gid([owned(b)]), want)
 
 
+def test_distributed_checkpoint_keeps_the_tables(tmp):
+    """``st.tables`` (the same on every rank; the erosion's pick-up memory) written by rank 0 of the
+    collective file read back whole on a serial restart, on every rank."""
+    a = simulation(tmp / "tables")
+    advance(a, 2)
+    a.state.tables["ids"] = np.arange(7, dtype=np.int64) * 3
+    a.state.tables["where"] = np.linspace(0.0, 1.0, 14).reshape(7, 2)
+    ckpt = a.checkpoint()
+    b = simulation(tmp / f"tables_serial{MPI_COMM.rank}", restart=str(ckpt), parallel=False)
+    assert sorted(b.state.tables) == ["ids", "where"]
+    np.testing.assert_array_equal(b.state.tables["ids"], a.state.tables["ids"])
+    np.testing.assert_array_equal(b.state.tables["where"], a.state.tables["where"])
+
+
 def test_serial_checkpoint_restarts_distributed(tmp):
     ckpt, want = None, None
     if MPI_COMM.rank == 0:

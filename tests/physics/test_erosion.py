@@ -5,12 +5,14 @@ sediment is conserved between the bed and the turbidity water particles."""
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from pisph import kinds
 from pisph.neighbours import build
+from pisph.runner import Simulation
 from pisph.sediment import bed
 from pisph.sediment.erosion import Erosion
 from pisph.sediment.scour import make_grid, measure
@@ -131,9 +133,13 @@ def test_relabel_search_sees_the_new_interface():
     assert out.tolist() == [5, 5, -1]
 
 
+#: the wall function's bed shear and a threshold it exceeds, TWPs moving with the water round them
+ERODING = ['sediment.bed_shear="log_law"', "sediment.critical_stress=0.06",
+           'sediment.twp_velocity="interpolated"']
+
+
 def deposition_run(tmp_path, *extra):
-    sim, row = run(tmp_path, 1.5, 'sediment.bed_shear="log_law"', "sediment.critical_stress=0.06",
-                   'sediment.twp_velocity="interpolated"', *extra)
+    sim, row = run(tmp_path, 1.5, *ERODING, *extra)
     return sim, row, sim.state.extra.get("deposited", 0)
 
 
@@ -215,8 +221,42 @@ def test_a_re_eroded_deposit_forgets_its_first_pick_up():
     second time: its first pick-up, far away, is forgotten (kept, it let the particle settle straight back
     on every check)."""
     ero = Erosion.__new__(Erosion)
-    ero.born_gid, ero.born_x = np.zeros(0, np.int64), np.zeros((0, 2))
-    ero._remember(np.array([5, 3]), np.array([[0.0, 0.0], [1.0, 0.0]]))
-    ero._remember(np.array([5]), np.array([[2.0, 0.0]]))
-    assert ero.born_gid.tolist() == [3, 5]
-    assert ero.born_x[:, 0].tolist() == [1.0, 2.0]
+    ero.dim = 2
+    st = SimpleNamespace(tables={})
+    ero._remember(st, np.array([5, 3]), np.array([[0.0, 0.0], [1.0, 0.0]]))
+    ero._remember(st, np.array([5]), np.array([[2.0, 0.0]]))
+    born_gid, born_x = ero.born(st)
+    assert born_gid.tolist() == [3, 5]
+    assert born_x[:, 0].tolist() == [1.0, 2.0]
+
+
+def test_a_restart_remembers_the_pick_ups(tmp_path):
+    """A checkpoint carries the TWPs' pick-up memory (``st.tables``): restarted at t = 0.8 s, the run with
+    deposition continues bit for bit. Without it, TWPs picked up just before the checkpoint settle straight
+    back (measured over the 100 steps after: 11 deposits continuing, 47 when the memory is dropped)."""
+    a = simulation("erosion_channel_2d", tmp_path, *ERODING, "sediment.deposition=true",
+                   "sediment.settling_velocity=0.05")
+    st = a.state
+    while st.t < 0.8:
+        a.stepper.step(st)
+    ckpt = a.checkpoint()
+    assert st.tables["twp_born_gid"].size > 0
+    d0 = st.extra.get("deposited", 0)
+    for _ in range(100):
+        a.stepper.step(st)
+
+    def restarted(forget: bool):
+        b = Simulation(a.case, quiet=True, write_output=False, restart=str(ckpt))
+        if forget:
+            b.state.tables.clear()
+        for _ in range(100):
+            b.stepper.step(b.state)
+        return b.state
+
+    b = restarted(False)
+    assert b.extra.get("deposited", 0) - d0 == st.extra.get("deposited", 0) - d0 > 0
+    assert b.n_owned == st.n_owned
+    np.testing.assert_array_equal(b.x[: b.n_owned], st.x[: st.n_owned])
+    np.testing.assert_array_equal(b.kind[: b.n_owned], st.kind[: st.n_owned])
+    forgot = restarted(True)  # the memory matters here: without it the run goes another way
+    assert forgot.extra.get("deposited", 0) > b.extra.get("deposited", 0)

@@ -246,6 +246,31 @@ def test_checkpoint_round_trip_bit_for_bit(tmp_path):
         back.check()
 
 
+def test_checkpoint_tables_round_trip_and_checksum(tmp_path):
+    """``st.tables`` come back bit for bit (an old checkpoint without them reads as none); a flipped byte in
+    one is a checksum error naming it; a table that is not a numeric array is refused before writing."""
+    st = random_state(2, n_owned=5)
+    st.tables = {"gid": np.array([3, 5, 9], np.int64), "x": np.random.default_rng(1).random((3, 2))}
+    path = write_checkpoint(tmp_path, st, {})
+    back = read_checkpoint(path)[0]
+    assert sorted(back.tables) == ["gid", "x"]
+    for k, a in st.tables.items():
+        assert back.tables[k].dtype == a.dtype and back.tables[k].tobytes() == a.tobytes()
+    with h5py.File(path, "r") as f:
+        offset = f["tables/x"].id.get_offset() + 3
+    data = bytearray(path.read_bytes())
+    data[offset] ^= 0x01
+    path.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="checksum mismatch in table 'x'"):
+        read_checkpoint(path)
+    with h5py.File(path, "a") as f:
+        del f["tables"]
+    assert read_checkpoint(path)[0].tables == {}
+    st.tables = {"names": np.array(["a", "b"])}
+    with pytest.raises(TypeError, match="tables"):
+        write_checkpoint(tmp_path, st, {})
+
+
 def test_checkpoint_latest_and_keep(tmp_path):
     st = random_state(2, n_owned=5)
     ckdir = tmp_path / "checkpoints"
