@@ -138,24 +138,26 @@ def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, 
 
 @njit(parallel=True, cache=True, fastmath=FASTMATH)
 def velocity_gradient(x, u, mass, rho, query, offsets, indices, h, dwfac, out):
-    """du_l/dx_m |_i = sum_j V_j (u_lj - u_li) dW_ij/dx_m|_i (SPEC 4.2)."""
+    """du_l/dx_m |_i = sum_j V_j (u_lj - u_li) dW_ij/dx_m|_i (SPEC 4.2). Branch-free over the list like the
+    other loops (the skin pairs and the self-pair add exactly 0), accumulated in place in ``out[i]``."""
     dim = x.shape[1]
     h_inv = 1.0 / h
-    r2max = 4.0 * h * h
     vol = volumes(mass, rho)
     for a in prange(query.size):
         i = query[a]
-        g = np.zeros((dim, dim))
+        for p in range(dim):
+            for q in range(dim):
+                out[i, p, q] = 0.0
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
-            r2 = dist2(x, i, j)
-            if r2 >= r2max or r2 < 1e-24:
-                continue
-            f = grad_factor(np.sqrt(r2), h_inv, dwfac) * vol[j]
+            d0, d1, d2 = offset(x, i, j)
+            f = grad_factor(np.sqrt(d0 * d0 + d1 * d1 + d2 * d2), h_inv, dwfac) * vol[j]
             for p in range(dim):
-                for q in range(dim):
-                    g[p, q] += (u[j, p] - u[i, p]) * f * (x[i, q] - x[j, q])
-        out[i] = g
+                dup = (u[j, p] - u[i, p]) * f
+                out[i, p, 0] += dup * d0
+                out[i, p, 1] += dup * d1
+                if dim == 3:
+                    out[i, p, 2] += dup * d2
 
 
 @njit(inline="always", cache=True)

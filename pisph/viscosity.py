@@ -14,18 +14,20 @@ def sps_stress(grad_u, rho, rows, l2, tau_out, nut_out):
     dim = grad_u.shape[1]
     for a in prange(rows.size):
         i = rows[a]
-        s = 0.5 * (grad_u[i] + grad_u[i].T)
         ss = 0.0
         tr = 0.0
         for p in range(dim):
-            tr += s[p, p]
+            tr += grad_u[i, p, p]
             for q in range(dim):
-                ss += s[p, q] * s[p, q]
+                s_pq = 0.5 * (grad_u[i, p, q] + grad_u[i, q, p])
+                ss += s_pq * s_pq
         nut = l2[i] * np.sqrt(2.0 * ss)
         nut_out[i] = nut
+        c = 2.0 * rho[i] * nut
         for p in range(dim):
             for q in range(dim):
-                tau_out[i, p, q] = 2.0 * rho[i] * nut * (s[p, q] - (tr / dim if p == q else 0.0))
+                s_pq = 0.5 * (grad_u[i, p, q] + grad_u[i, q, p])
+                tau_out[i, p, q] = c * (s_pq - (tr / dim if p == q else 0.0))
 
 
 def mixing_length2(z: np.ndarray, depth: float) -> np.ndarray:
