@@ -30,7 +30,8 @@ test: setup lint
 	$(HANG) $(MPIRUN) 2 $(MPITEST)
 	$(HANG) $(MPIRUN) 3 $(MPITEST) -k "hydrostatic_2d or halo or restart or erosion or deposition"
 
-# the runs of many minutes left out of `make test` (the coarse cylinder case on 2 ranks, ~10 min here)
+# the runs of many minutes left out of `make test` (the coarse and the laminar cylinder cases on 2 ranks,
+# ~13 min here)
 test-slow: setup
 	$(PY) -m pytest -q -m long tests/physics
 

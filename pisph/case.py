@@ -183,9 +183,15 @@ def dumps_toml(data: Mapping[str, Any]) -> str:
 
 
 def dump_case_toml(case: Case) -> str:
-    """The fully resolved case as TOML text; ``load_case`` of it gives an equal Case."""
+    """The fully resolved case as TOML text; ``load_case`` of it gives an equal Case, with a relative
+    ``geometry.profile_table`` made absolute (the copy in a run directory reads the same table)."""
     header = f"# fully resolved case '{case.name}' (from {case.path}); written by pisph.case\n"
-    return header + dumps_toml(case.raw)
+    raw = {k: dict(v) if isinstance(v, Mapping) else v for k, v in case.raw.items()}
+    table = raw.get("geometry", {}).get("profile_table")
+    if table is not None and not Path(table).is_absolute():
+        # relative to the case file, which the copy in a run directory is not next to
+        raw["geometry"]["profile_table"] = str((Path(case.path).parent / table).resolve())
+    return header + dumps_toml(raw)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -452,8 +458,8 @@ GEOMETRY_TYPES: dict[str, SectionSpec] = {
             KeySpec("bed_roughness", "float", "Nikuradse roughness k_s of a rough bed, m (z0 = k_s/30), for "
                     "the inflow's log law and physics.bed_friction = log_law; unset: hydraulically smooth, "
                     "z0 = nu/(9 u*)", default=None, range=_GT0),
-            KeySpec("profile_table", "str", "CSV file z,u (header line; path relative to the case file) for "
-                    "inflow_profile = table", default=None),
+            KeySpec("profile_table", "str", "CSV file z,u (header line, # comments before it; path relative "
+                    "to the case file) for inflow_profile = table", default=None),
             KeySpec("initial_velocity", "str", "water at t = 0: the inflow profile everywhere, or at rest "
                     "with the inflow ramped up over ramp_time", default="profile",
                     choices=("profile", "rest")),

@@ -86,9 +86,11 @@ class InflowProfile:
 
 
 def read_table(path: Path, key: str) -> tuple[np.ndarray, np.ndarray]:
-    """A CSV of two columns z (m above the bed), u (m/s), with a header line."""
+    """A CSV of two columns z (m above the bed), u (m/s), with a header line; lines starting with '#'
+    before it are comments (a source, say)."""
     try:
-        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        lines = [ln for ln in path.read_text().splitlines() if not ln.lstrip().startswith("#")]
+        data = np.loadtxt(lines, delimiter=",", skiprows=1, ndmin=2)
     except OSError:
         raise CaseError(f"{path}: profile table not found (key '{key}')") from None
     except ValueError as e:

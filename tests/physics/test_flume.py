@@ -96,10 +96,35 @@ def test_cylinder_bed_shear_amplification(cylinder):
 
 @pytest.mark.long
 @pytest.mark.xfail(strict=True, reason="at dx = 0.05 m (0.09 D) the near-bed flow in front of the pile slows "
-                   "to ~0 but does not reverse: the horseshoe vortex is below the resolution")
+                   "to ~0 but does not reverse (nor at 0.04 or 0.03 m): the vortex's reversed flow lies "
+                   "under the first fluid layer; resolved in the laminar case below")
 def test_cylinder_horseshoe_vortex(cylinder):
     _, s = cylinder
     assert s["near_bed_min_u_upstream_over_U"] < 0.0, s
+
+
+@pytest.fixture(scope="module")
+def laminar_cylinder(tmp_path_factory):
+    """The same pile in a laminar flow with a resolved boundary layer (cases/cylinder_laminar.toml, about
+    6 minutes on 2 ranks here)."""
+    run = tmp_path_factory.mktemp("laminar") / "run"
+    return run, run_and_post("cylinder_laminar", run)
+
+
+@pytest.mark.long
+def test_laminar_junction_flow_has_a_horseshoe_vortex(laminar_cylinder):
+    """Where the approach flow's boundary layer is resolved (semi-Poiseuille, 0.27 U at z = dx), the
+    time-mean near-bed u on the upstream centreline reverses in front of the pile, the separation between
+    0.25 and 1.5 D ahead of its face: potential flow confines the pile's pressure rise on that line to about
+    a diameter (C_p = 1 - (1 - R^2/x^2)^2 is 0.21 one D ahead of the face), and nearer than 0.25 D (2.7 dx)
+    would be the corner alone. The vortex turns the downflow upstream along the bed. Measured: separation
+    0.86 D ahead of the face, near-bed u down to -0.38 U, downflow -0.72 U. The turbulent case's
+    log-law approach carries 0.75-0.79 U at z = dx one diameter upstream, which the same pressure rise only
+    brings to rest (the xfail above)."""
+    _, s = laminar_cylinder
+    assert s["near_bed_min_u_upstream_over_U"] < -0.1, s
+    assert 0.25 < s["horseshoe_distance_over_D"] < 1.5, s
+    assert s["downflow_min_w_over_U"] < -0.2, s
 
 
 @pytest.mark.parametrize("damping, survives", [(0.1, True), (0.0, False)])

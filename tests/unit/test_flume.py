@@ -10,7 +10,7 @@ import pytest
 from decomposition import Domain
 from pisph import kinds
 from pisph.boundaries.openbc import KAPPA, OpenBoundaries, friction_velocity, inflow_profile, log_mean
-from pisph.case import CaseError, case_from_dict, load_case
+from pisph.case import CaseError, case_from_dict, dump_case_toml, load_case
 from pisph.geometry import build_scene
 from pisph.geometry.flume import RINGS
 
@@ -107,6 +107,14 @@ def test_profile_table_must_cover_the_depth(tmp_path):
                     '[time]\nt_end = 1.0\n', encoding="utf-8")
     with pytest.raises(CaseError, match="profile_table.*covers z = 0.01 .. 0.1"):
         build_scene(load_case(toml))
+    # '#' lines before the header are a source's comments, read past as in shared/data
+    (tmp_path / "u.csv").write_text("# source\n# units m, m/s\nz,u\n0.0,0.0\n0.3,0.3\n", encoding="utf-8")
+    profile = inflow_profile(load_case(toml))
+    assert profile.kind == "table" and profile.table_z == (0.0, 0.3) and profile.table_u == (0.0, 0.3)
+    # the run directory's copy of the case (what `pisph post` reads) finds the table from elsewhere
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "case.toml").write_text(dump_case_toml(load_case(toml)), encoding="utf-8")
+    assert inflow_profile(load_case(tmp_path / "run" / "case.toml")) == profile
 
 
 def test_exchange_converts_spawns_and_deletes_with_unique_ids():
