@@ -84,6 +84,15 @@ def offset(x, i, j):
 
 
 @njit(inline="always", cache=True)
+def outer_acc(g, e0, e1, e2, d0, d1, d2):
+    """g + e (x) d for a 3 x 3 sum g held row by row in a 9-tuple: gradient sums stay in registers, with
+    no array per particle (in 2D the third entries are 0 and stay 0)."""
+    return (g[0] + e0 * d0, g[1] + e0 * d1, g[2] + e0 * d2,
+            g[3] + e1 * d0, g[4] + e1 * d1, g[5] + e1 * d2,
+            g[6] + e2 * d0, g[7] + e2 * d1, g[8] + e2 * d2)
+
+
+@njit(inline="always", cache=True)
 def dist2(x, i, j):
     """|r_i - r_j|^2."""
     s = 0.0

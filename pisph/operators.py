@@ -8,7 +8,7 @@ Convention: ``r_ij = r_i - r_j``, ``u_ij = u_i - u_j``, ``grad_i W_ij = W'(r) r_
 import numpy as np
 from numba import njit, prange
 
-from .kernel import FASTMATH, dist2, dwdr, grad_factor, offset, w_and_grad_factor
+from .kernel import FASTMATH, dist2, dwdr, grad_factor, offset, outer_acc, w_and_grad_factor
 
 
 @njit(cache=True)
@@ -139,40 +139,22 @@ def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, 
 @njit(parallel=True, cache=True, fastmath=FASTMATH)
 def velocity_gradient(x, u, mass, rho, query, offsets, indices, h, dwfac, out):
     """du_l/dx_m |_i = sum_j V_j (u_lj - u_li) dW_ij/dx_m|_i (SPEC 4.2). Branch-free over the list like the
-    other loops (the skin pairs and the self-pair add exactly 0), summed in scalars (the third row and
-    column stay 0 in 2D)."""
+    other loops (the skin pairs and the self-pair add exactly 0), summed in registers (``outer_acc``)."""
     dim = x.shape[1]
     h_inv = 1.0 / h
     vol = volumes(mass, rho)
     for a in prange(query.size):
         i = query[a]
-        g00 = g01 = g02 = g10 = g11 = g12 = g20 = g21 = g22 = 0.0
+        g = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
             d0, d1, d2 = offset(x, i, j)
             f = grad_factor(np.sqrt(d0 * d0 + d1 * d1 + d2 * d2), h_inv, dwfac) * vol[j]
-            du0 = (u[j, 0] - u[i, 0]) * f
-            du1 = (u[j, 1] - u[i, 1]) * f
             du2 = (u[j, 2] - u[i, 2]) * f if dim == 3 else 0.0
-            g00 += du0 * d0
-            g01 += du0 * d1
-            g02 += du0 * d2
-            g10 += du1 * d0
-            g11 += du1 * d1
-            g12 += du1 * d2
-            g20 += du2 * d0
-            g21 += du2 * d1
-            g22 += du2 * d2
-        out[i, 0, 0] = g00
-        out[i, 0, 1] = g01
-        out[i, 1, 0] = g10
-        out[i, 1, 1] = g11
-        if dim == 3:
-            out[i, 0, 2] = g02
-            out[i, 1, 2] = g12
-            out[i, 2, 0] = g20
-            out[i, 2, 1] = g21
-            out[i, 2, 2] = g22
+            g = outer_acc(g, (u[j, 0] - u[i, 0]) * f, (u[j, 1] - u[i, 1]) * f, du2, d0, d1, d2)
+        for p in range(dim):
+            for q in range(dim):
+                out[i, p, q] = g[3 * p + q]
 
 
 @njit(inline="always", cache=True)

@@ -4,7 +4,7 @@ coefficient of Skillen et al. (2013), D = A h |u| dt (SPEC 8). Off in paper-fait
 import numpy as np
 from numba import njit, prange
 
-from .kernel import offset, w, w_and_grad_factor
+from .kernel import offset, outer_acc, w, w_and_grad_factor
 
 TENSILE_R, TENSILE_N = 0.2, 4  # Lind et al. 2012 (Manchester ISPH defaults)
 MAX_SHIFT = 0.1  # cap per step, in units of dx
@@ -27,7 +27,7 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
         i = rows[a]
         # grad C and grad u as scalars (no arrays per particle); their third row and column stay 0 in 2D
         c0 = c1 = c2 = 0.0
-        g00 = g01 = g02 = g10 = g11 = g12 = g20 = g21 = g22 = 0.0
+        g = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # grad u, row by row
         near = is_fs[i]
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
@@ -42,17 +42,8 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
             c0 += cv * d0
             c1 += cv * d1
             c2 += cv * d2
-            e0, e1 = (u[j, 0] - u[i, 0]) * vf, (u[j, 1] - u[i, 1]) * vf
             e2 = (u[j, 2] - u[i, 2]) * vf if dim == 3 else 0.0
-            g00 += e0 * d0
-            g01 += e0 * d1
-            g02 += e0 * d2
-            g10 += e1 * d0
-            g11 += e1 * d1
-            g12 += e1 * d2
-            g20 += e2 * d0
-            g21 += e2 * d1
-            g22 += e2 * d2
+            g = outer_acc(g, (u[j, 0] - u[i, 0]) * vf, (u[j, 1] - u[i, 1]) * vf, e2, d0, d1, d2)
         umag = u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + (u[i, 2] * u[i, 2] if dim == 3 else 0.0)
         scale = -min(coeff * h * np.sqrt(umag) * dt, MAX_DIFFUSION * h * h)
         r0, r1, r2_ = scale * c0, scale * c1, scale * c2
@@ -72,11 +63,11 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
             r0, r1, r2_ = r0 * cap, r1 * cap, r2_ * cap
         dr_out[i, 0] = r0
         dr_out[i, 1] = r1
-        du_out[i, 0] = g00 * r0 + g01 * r1 + g02 * r2_
-        du_out[i, 1] = g10 * r0 + g11 * r1 + g12 * r2_
+        du_out[i, 0] = g[0] * r0 + g[1] * r1 + g[2] * r2_
+        du_out[i, 1] = g[3] * r0 + g[4] * r1 + g[5] * r2_
         if dim == 3:
             dr_out[i, 2] = r2_
-            du_out[i, 2] = g20 * r0 + g21 * r1 + g22 * r2_
+            du_out[i, 2] = g[6] * r0 + g[7] * r1 + g[8] * r2_
 
 
 def shift(step, st, fs) -> None:
