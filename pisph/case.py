@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import os
 import re
 import sys
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -183,15 +184,9 @@ def dumps_toml(data: Mapping[str, Any]) -> str:
 
 
 def dump_case_toml(case: Case) -> str:
-    """The fully resolved case as TOML text; ``load_case`` of it gives an equal Case, with a relative
-    ``geometry.profile_table`` made absolute (the copy in a run directory reads the same table)."""
+    """The fully resolved case as TOML text; ``load_case`` of it gives an equal Case."""
     header = f"# fully resolved case '{case.name}' (from {case.path}); written by pisph.case\n"
-    raw = {k: dict(v) if isinstance(v, Mapping) else v for k, v in case.raw.items()}
-    table = raw.get("geometry", {}).get("profile_table")
-    if table is not None and not Path(table).is_absolute():
-        # relative to the case file, which the copy in a run directory is not next to
-        raw["geometry"]["profile_table"] = str((Path(case.path).parent / table).resolve())
-    return header + dumps_toml(raw)
+    return header + dumps_toml(case.raw)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -1211,6 +1206,11 @@ def _build(data: Mapping[str, Any], source: str, path: Path, quick: bool, overri
             v.ctx["geometry.type"] = gtype
             params = v.table(sname, tbl, GEOMETRY_TYPES[gtype], skip=("type",),
                              unknown=_geometry_unknown(gtype))
+            table = params.get("profile_table")
+            if isinstance(table, str) and table and not os.path.isabs(table):
+                # relative to the case file; absolute from here on, so that the copy of the case in a run
+                # directory (what `pisph post` and restarts read) names the same file
+                params["profile_table"] = os.path.abspath(os.path.join(path.parent, table))
             out[sname] = {"type": gtype, **params}
         else:
             out[sname] = v.table(sname, tbl, spec)

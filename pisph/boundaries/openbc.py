@@ -85,12 +85,21 @@ class InflowProfile:
         return self.u_star / KAPPA * np.log(np.maximum(z, self.z_min) / self.z0)
 
 
-def read_table(path: Path, key: str) -> tuple[np.ndarray, np.ndarray]:
-    """A CSV of two columns z (m above the bed), u (m/s), with a header line; lines starting with '#'
-    before it are comments (a source, say)."""
+def _numeric_row(line: str) -> bool:
     try:
-        lines = [ln for ln in path.read_text().splitlines() if not ln.lstrip().startswith("#")]
-        data = np.loadtxt(lines, delimiter=",", skiprows=1, ndmin=2)
+        [float(v) for v in line.split(",")]
+    except ValueError:
+        return False
+    return True
+
+
+def read_table(path: Path, key: str) -> tuple[np.ndarray, np.ndarray]:
+    """A CSV of two columns z (m above the bed), u (m/s), with a header line; lines starting with '#' are
+    comments (a source, say; or the header itself, as numpy's savetxt writes it)."""
+    try:
+        lines = [ln for ln in path.read_text().splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+        header = bool(lines) and not _numeric_row(lines[0])
+        data = np.loadtxt(lines, delimiter=",", skiprows=int(header), ndmin=2)
     except OSError:
         raise CaseError(f"{path}: profile table not found (key '{key}')") from None
     except ValueError as e:

@@ -90,7 +90,8 @@ def write_tables(f: h5py.File, tables: dict, writer: bool = True) -> None:
     """``state.tables`` in group "tables". Under MPI every rank creates the datasets (collective) and
     only ``writer`` fills them: the tables are the same on every rank."""
     g = f.create_group("tables")
-    for name, a in tables.items():
+    for name in sorted(tables):  # collective calls: the same order on every rank
+        a = tables[name]
         d = g.create_dataset(name, shape=a.shape, dtype=a.dtype)
         if writer:
             d[...] = a
@@ -104,6 +105,10 @@ def write_parallel_checkpoint(path: Path, state: ParticleState, meta: dict, doma
     n = state.n_owned
     offset, total = domain.exscan(n), domain.allreduce(n)
     sizes = np.asarray(domain.allgather(n), np.int64)
+    sums = domain.allgather({k: crc32(a) for k, a in state.tables.items()})
+    if any(x != sums[0] for x in sums):  # every rank sees the same list: all raise, none hangs
+        raise ValueError(f"checkpoint {path}: st.tables differ between ranks ({sums}); they must be the same "
+                         "on every rank")
     tmp = comm.bcast(temp_name(path) if domain.rank == 0 else None, root=0)
     try:
         with h5py.File(tmp, "w", driver="mpio", comm=comm) as f:
@@ -187,7 +192,7 @@ def load_tables(f: h5py.File, path: Path) -> dict:
     """The "tables" group; a checkpoint written before tables existed has none."""
     tables = {}
     for name, d in f.get("tables", {}).items():
-        a = d[()]
+        a = np.asarray(d[()])  # a 0-d table comes back an array, not a numpy scalar
         if "crc32" not in d.attrs or crc32(a) != int(d.attrs["crc32"]):
             raise CheckpointError(f"checkpoint {path}: checksum mismatch in table {name!r} (corrupt file)")
         tables[name] = a

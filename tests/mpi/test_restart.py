@@ -70,6 +70,13 @@ def test_distributed_checkpoint_keeps_the_tables(tmp):
     np.testing.assert_array_equal(b.state.tables["where"], a.state.tables["where"])
 
 
+def test_tables_that_differ_between_ranks_are_refused(tmp):
+    a = simulation(tmp / "tables_differ")
+    a.state.tables["ids"] = np.arange(3 + MPI_COMM.rank, dtype=np.int64)
+    with pytest.raises(ValueError, match="differ between ranks"):
+        a.checkpoint()
+
+
 def test_serial_checkpoint_restarts_distributed(tmp):
     ckpt, want = None, None
     if MPI_COMM.rank == 0:

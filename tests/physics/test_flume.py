@@ -113,7 +113,7 @@ def laminar_cylinder(tmp_path_factory):
 
 @pytest.mark.long
 def test_laminar_junction_flow_has_a_horseshoe_vortex(laminar_cylinder):
-    """Where the approach flow's boundary layer is resolved (semi-Poiseuille, 0.27 U at z = dx), the
+    """Where the approach flow's boundary layer is resolved (semi-Poiseuille, 0.25 U at z = dx), the
     time-mean near-bed u on the upstream centreline reverses in front of the pile, the separation between
     0.25 and 1.5 D ahead of its face: potential flow confines the pile's pressure rise on that line to about
     a diameter (C_p = 1 - (1 - R^2/x^2)^2 is 0.21 one D ahead of the face), and nearer than 0.25 D (2.7 dx)

@@ -111,6 +111,9 @@ def test_profile_table_must_cover_the_depth(tmp_path):
     (tmp_path / "u.csv").write_text("# source\n# units m, m/s\nz,u\n0.0,0.0\n0.3,0.3\n", encoding="utf-8")
     profile = inflow_profile(load_case(toml))
     assert profile.kind == "table" and profile.table_z == (0.0, 0.3) and profile.table_u == (0.0, 0.3)
+    # numpy's savetxt writes the header as a comment: the first data row is still read
+    np.savetxt(tmp_path / "u.csv", [[0.0, 0.0], [0.3, 0.3]], delimiter=",", header="z,u")
+    assert inflow_profile(load_case(toml)) == profile
     # the run directory's copy of the case (what `pisph post` reads) finds the table from elsewhere
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "case.toml").write_text(dump_case_toml(load_case(toml)), encoding="utf-8")

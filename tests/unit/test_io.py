@@ -269,6 +269,12 @@ def test_checkpoint_tables_round_trip_and_checksum(tmp_path):
     st.tables = {"names": np.array(["a", "b"])}
     with pytest.raises(TypeError, match="tables"):
         write_checkpoint(tmp_path, st, {})
+    # a 0-d table comes back an array, so the restarted run can checkpoint it again
+    st.tables = {"count": np.array(5, np.int64)}
+    back = read_checkpoint(write_checkpoint(tmp_path, st, {}))[0]
+    assert isinstance(back.tables["count"], np.ndarray) and back.tables["count"] == 5
+    back.step += 1
+    write_checkpoint(tmp_path, back, {})
 
 
 def test_checkpoint_latest_and_keep(tmp_path):
