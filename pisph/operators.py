@@ -79,13 +79,17 @@ def _identity_if_ill_conditioned(out, i, m_frob2):
 
 
 @njit(parallel=True, cache=True, fastmath=FASTMATH)
-def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, skip, out):
+def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, skip, out, eta2=0.0,
+                      moment_out=None):
     """CISPH kernel-gradient correction L_i = M_i^-1, M_i = sum_j V_j grad_i W_ij (x) (r_j - r_i)
     (Bonet & Lok 1999; Khayyer, Gotoh & Shao 2008). L = I where M_i is near-singular (truncated support):
     |det M_i| < det_min or cond(M_i) > COND_MAX.
     Neighbours with ``skip[j]`` are left out, as a zero volume: a branch in the pair loop would keep it
     from vectorising (it cost 40 %). M is symmetric, so six sums; a cofactor inverse, no allocation
     inside the particle loop.
+    ``moment_out`` (optional): the consistent Laplacian's first moment q_i = L_i^T sum_j a_ij (r_j - r_i)
+    (``ppe.first_moments``, PPE weights a_ij with ``eta2``, every neighbour) from this same pass over
+    the pairs at these positions, so the PPE assembly needs no pass of its own for it.
     """
     dim = x.shape[1]
     h_inv = 1.0 / h
@@ -93,47 +97,76 @@ def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, 
     for a in prange(query.size):
         i = query[a]
         m00 = m01 = m02 = m11 = m12 = m22 = 0.0
+        c0 = c1 = c2 = 0.0
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
             d0, d1, d2 = offset(x, i, j)
             r2 = d0 * d0 + d1 * d1 + d2 * d2
-            f = -grad_factor(np.sqrt(r2), h_inv, dwfac) * vol[j]  # the self-pair adds f r_ij r_ij = 0
+            r = np.sqrt(r2)
+            f = -grad_factor(r, h_inv, dwfac) * vol[j]  # the self-pair adds f r_ij r_ij = 0
             m00 += f * d0 * d0
             m01 += f * d0 * d1
             m02 += f * d0 * d2
             m11 += f * d1 * d1
             m12 += f * d1 * d2
             m22 += f * d2 * d2
-        m10, m20, m21 = m01, m02, m12
-        if dim == 2:
-            det = m00 * m11 - m01 * m10
-            if abs(det) < det_min:
-                out[i, 0, 0], out[i, 0, 1], out[i, 1, 0], out[i, 1, 1] = 1.0, 0.0, 0.0, 1.0
-            else:
-                out[i, 0, 0], out[i, 0, 1] = m11 / det, -m01 / det
-                out[i, 1, 0], out[i, 1, 1] = -m10 / det, m00 / det
-                _identity_if_ill_conditioned(out, i, m00 * m00 + m01 * m01 + m10 * m10 + m11 * m11)
-            continue
-        c00 = m11 * m22 - m12 * m21
-        c01 = m12 * m20 - m10 * m22
-        c02 = m10 * m21 - m11 * m20
-        det = m00 * c00 + m01 * c01 + m02 * c02
+            if moment_out is not None:
+                aij = ppe_weight(r, r2, mass[j], rho[i], rho[j], h_inv, dwfac, eta2)
+                c0 -= aij * d0
+                c1 -= aij * d1
+                c2 -= aij * d2
+        _store_inverse(out, i, dim, det_min, m00, m01, m02, m11, m12, m22)
+        if moment_out is not None:
+            q0, q1, q2 = transposed_product(out, i, c0, c1, c2)
+            moment_out[i, 0] = q0
+            moment_out[i, 1] = q1
+            if dim == 3:
+                moment_out[i, 2] = q2
+
+
+@njit(inline="always", cache=True)
+def transposed_product(lcorr, i, c0, c1, c2):
+    """L_i^T c (c2 ignored and 0 returned in 2D)."""
+    if lcorr.shape[1] == 2:
+        return lcorr[i, 0, 0] * c0 + lcorr[i, 1, 0] * c1, lcorr[i, 0, 1] * c0 + lcorr[i, 1, 1] * c1, 0.0
+    return (lcorr[i, 0, 0] * c0 + lcorr[i, 1, 0] * c1 + lcorr[i, 2, 0] * c2,
+            lcorr[i, 0, 1] * c0 + lcorr[i, 1, 1] * c1 + lcorr[i, 2, 1] * c2,
+            lcorr[i, 0, 2] * c0 + lcorr[i, 1, 2] * c1 + lcorr[i, 2, 2] * c2)
+
+
+@njit(inline="always", cache=True)
+def _store_inverse(out, i, dim, det_min, m00, m01, m02, m11, m12, m22):
+    """out[i] = M^-1 for the symmetric M of six sums (the identity where M is near-singular)."""
+    m10, m20, m21 = m01, m02, m12
+    if dim == 2:
+        det = m00 * m11 - m01 * m10
         if abs(det) < det_min:
-            for p in range(3):
-                for q in range(3):
-                    out[i, p, q] = 1.0 if p == q else 0.0
-            continue
-        out[i, 0, 0] = c00 / det
-        out[i, 1, 0] = c01 / det
-        out[i, 2, 0] = c02 / det
-        out[i, 0, 1] = (m02 * m21 - m01 * m22) / det
-        out[i, 1, 1] = (m00 * m22 - m02 * m20) / det
-        out[i, 2, 1] = (m01 * m20 - m00 * m21) / det
-        out[i, 0, 2] = (m01 * m12 - m02 * m11) / det
-        out[i, 1, 2] = (m02 * m10 - m00 * m12) / det
-        out[i, 2, 2] = (m00 * m11 - m01 * m10) / det
-        _identity_if_ill_conditioned(out, i, m00 * m00 + m01 * m01 + m02 * m02 + m10 * m10 + m11 * m11
-                                     + m12 * m12 + m20 * m20 + m21 * m21 + m22 * m22)
+            out[i, 0, 0], out[i, 0, 1], out[i, 1, 0], out[i, 1, 1] = 1.0, 0.0, 0.0, 1.0
+        else:
+            out[i, 0, 0], out[i, 0, 1] = m11 / det, -m01 / det
+            out[i, 1, 0], out[i, 1, 1] = -m10 / det, m00 / det
+            _identity_if_ill_conditioned(out, i, m00 * m00 + m01 * m01 + m10 * m10 + m11 * m11)
+        return
+    c00 = m11 * m22 - m12 * m21
+    c01 = m12 * m20 - m10 * m22
+    c02 = m10 * m21 - m11 * m20
+    det = m00 * c00 + m01 * c01 + m02 * c02
+    if abs(det) < det_min:
+        for p in range(3):
+            for q in range(3):
+                out[i, p, q] = 1.0 if p == q else 0.0
+        return
+    out[i, 0, 0] = c00 / det
+    out[i, 1, 0] = c01 / det
+    out[i, 2, 0] = c02 / det
+    out[i, 0, 1] = (m02 * m21 - m01 * m22) / det
+    out[i, 1, 1] = (m00 * m22 - m02 * m20) / det
+    out[i, 2, 1] = (m01 * m20 - m00 * m21) / det
+    out[i, 0, 2] = (m01 * m12 - m02 * m11) / det
+    out[i, 1, 2] = (m02 * m10 - m00 * m12) / det
+    out[i, 2, 2] = (m00 * m11 - m01 * m10) / det
+    _identity_if_ill_conditioned(out, i, m00 * m00 + m01 * m01 + m02 * m02 + m10 * m10 + m11 * m11
+                                 + m12 * m12 + m20 * m20 + m21 * m21 + m22 * m22)
 
 
 @njit(parallel=True, cache=True, fastmath=FASTMATH)

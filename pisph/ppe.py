@@ -11,7 +11,7 @@ from numba import njit, prange
 
 from . import kinds
 from .kernel import FASTMATH, grad_factor, offset
-from .operators import ppe_weight
+from .operators import ppe_weight, transposed_product
 
 SOURCES = ("density_invariant", "divergence_free", "hs", "hs_ecs")
 
@@ -67,34 +67,36 @@ def fold_dummies(kind, x, rho0, parent, col, off, fix, g, hydrostatic, owned_onl
         fix[d] = fix[w] + b
 
 
-@njit(inline="always", cache=True)
-def _first_moment(x, mass, rho, lcorr, i, a, offsets, indices, h_inv, dwfac, eta2, r2max):
+@njit(parallel=True, cache=True, fastmath=FASTMATH)
+def first_moments(x, mass, rho, lcorr, rows, qpos, offsets, indices, h, dwfac, eta2, out):
     """q_i = L_i^T sum_j a_ij (r_j - r_i): what eq. (13) reads into a linear field on a truncated support.
     Subtracting q_i . (corrected gradient) makes the Laplacian exact for linear fields (first-order
     consistent, Schwaiger 2008 / Fatehi & Manzari 2011), so a hydrostatic pressure solves the PPE right up
-    to the free surface instead of sagging below it."""
-    dim = x.shape[1]
-    c0 = c1 = c2 = 0.0
-    for k in range(offsets[a], offsets[a + 1]):
-        j = indices[k]
-        d0, d1, d2 = offset(x, i, j)
-        r2 = d0 * d0 + d1 * d1 + d2 * d2
-        if r2 >= r2max or r2 < 1e-24:
-            continue
-        aij = ppe_weight(np.sqrt(r2), r2, mass[j], rho[i], rho[j], h_inv, dwfac, eta2)
-        c0 -= aij * d0
-        c1 -= aij * d1
-        c2 -= aij * d2
-    if dim == 2:
-        return (lcorr[i, 0, 0] * c0 + lcorr[i, 1, 0] * c1, lcorr[i, 0, 1] * c0 + lcorr[i, 1, 1] * c1, 0.0)
-    return (lcorr[i, 0, 0] * c0 + lcorr[i, 1, 0] * c1 + lcorr[i, 2, 0] * c2,
-            lcorr[i, 0, 1] * c0 + lcorr[i, 1, 1] * c1 + lcorr[i, 2, 1] * c2,
-            lcorr[i, 0, 2] * c0 + lcorr[i, 1, 2] * c1 + lcorr[i, 2, 2] * c2)
+    to the free surface instead of sagging below it. The scheme gets them from the correction matrix's pass
+    (``operators.correction_matrix``'s ``moment_out``); this pass is for callers without one."""
+    h_inv = 1.0 / h
+    for r in prange(rows.size):
+        i = rows[r]
+        a = qpos[r]
+        c0 = c1 = c2 = 0.0
+        for k in range(offsets[a], offsets[a + 1]):
+            j = indices[k]
+            d0, d1, d2 = offset(x, i, j)
+            r2 = d0 * d0 + d1 * d1 + d2 * d2
+            aij = ppe_weight(np.sqrt(r2), r2, mass[j], rho[i], rho[j], h_inv, dwfac, eta2)
+            c0 -= aij * d0
+            c1 -= aij * d1
+            c2 -= aij * d2
+        q0, q1, q2 = transposed_product(lcorr, i, c0, c1, c2)
+        out[i, 0] = q0
+        out[i, 1] = q1
+        if x.shape[1] == 3:
+            out[i, 2] = q2
 
 
 @njit(parallel=True, cache=True, fastmath=FASTMATH)
 def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, dwfac, eta2,
-          row_start, lcorr, skip, consistent, raw_ptr, raw_col, raw_val, nnz, b, overflow):
+          row_start, moment, skip, consistent, raw_ptr, raw_col, raw_val, nnz, b, overflow):
     h_inv = 1.0 / h
     r2max = 4.0 * h * h
     for r in prange(rows.size):
@@ -109,7 +111,9 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, d
         ordered = True  # columns strictly increasing so far: nothing to sort or merge
         q0 = q1 = q2 = 0.0
         if consistent:
-            q0, q1, q2 = _first_moment(x, mass, rho, lcorr, i, a, offsets, indices, h_inv, dwfac, eta2, r2max)
+            q0, q1 = moment[i, 0], moment[i, 1]
+            if x.shape[1] == 3:
+                q2 = moment[i, 2]
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
             d0, d1, d2 = offset(x, i, j)
@@ -223,15 +227,19 @@ def _support_counts(x, rows, qpos, offsets, indices, r2max):
 
 
 def assemble(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl, h, dwfac, eta2, row_start, lcorr=None,
-             skip=None, support=None):
+             skip=None, support=None, moment=None):
     """CSR (indptr, global cols, values) and b of A P = b, A = -L, b = -RHS, for the owned unknowns
     ``rows`` (particle indices, in row order); ``qpos[r]`` is the row of ``rows[r]`` in ``nl``.
     With ``lcorr`` (the correction matrices L_i, built without the neighbours flagged in ``skip``) the
-    Laplacian is the first-order consistent one. ``support`` (per particle, self included), when the
-    density pass at these positions counted it, spares the pass that sizes the rows."""
+    Laplacian is the first-order consistent one; ``moment`` (per particle), when the correction matrix's
+    pass computed the first moments, spares ``first_moments``. ``support`` (per particle, self included),
+    when the density pass at these positions counted it, spares the pass that sizes the rows."""
     consistent = lcorr is not None
     if not consistent:
-        lcorr = np.zeros((1, x.shape[1], x.shape[1]))
+        moment = np.zeros((1, x.shape[1]))
+    elif moment is None:
+        moment = np.zeros((x.shape[0], x.shape[1]))
+        first_moments(x, mass, rho, lcorr, rows, qpos, nl.offsets, nl.indices, h, dwfac, eta2, moment)
     if skip is None:
         skip = np.zeros(x.shape[0], np.bool_)
     if support is None:
@@ -246,7 +254,7 @@ def assemble(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl, h, dwfac, et
     b = np.empty(rows.size)
     overflow = np.zeros(1, np.bool_)
     _rows(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl.offsets, nl.indices, h, dwfac, eta2,
-          row_start, lcorr, skip, consistent, raw_ptr, raw_col, raw_val, nnz, b, overflow)
+          row_start, moment, skip, consistent, raw_ptr, raw_col, raw_val, nnz, b, overflow)
     if overflow[0]:
         raise ValueError("ppe.assemble: a row has more neighbours inside the support than `support` gives")
     indptr = _compact_in_place(raw_ptr, raw_col, raw_val, nnz, -1.0)

@@ -40,6 +40,7 @@ class Work:
     dt: float
     u_src: np.ndarray | None = None  # the velocity the PPE source reads
     support: np.ndarray | None = None  # neighbours inside the kernel support at r* (sizes the PPE rows)
+    moment: np.ndarray | None = None  # the consistent Laplacian's first moments at r* (ppe.first_moments)
 
 
 @dataclass
@@ -321,8 +322,10 @@ class ISPHStep:
             self.skip[self.dummies] = self.skip[self.parent[self.dummies]]
             dom.refresh_array(self.skip, n)
         if self.correct or self.consistent:
+            # the consistent Laplacian's first moments come from the same pass over the pairs
+            wk.moment = np.zeros((st.n, self.dim)) if self.consistent else None
             operators.correction_matrix(st.x, st.mass, st.rho, rows, nl.offsets, nl.indices, self.h,
-                                        self.dwfac, 1e-3, self.skip, self.lcorr)
+                                        self.dwfac, 1e-3, self.skip, self.lcorr, self.eta2, wk.moment)
             dom.refresh_array(self.lcorr, n)
         u_src = wk.u_src
         if case.scheme.ppe_source == "divergence_free":
@@ -392,7 +395,8 @@ class ISPHStep:
             rhs -= dom.allreduce(float(rhs.sum())) / max(n_glob, 1)
         indptr, cols, vals, b = ppe.assemble(st.x, st.mass, st.rho, col, off, fix, rhs, u, qpos[u], nl,
                                              self.h, self.dwfac, self.eta2, row_start,
-                                             self.lcorr if self.consistent else None, self.skip, wk.support)
+                                             self.lcorr if self.consistent else None, self.skip, wk.support,
+                                             wk.moment)
         self._tic("ppe_assembly", t0)
         sol, sinfo = self.solver.solve(indptr, cols, vals, b, st.p[u], n_glob)
         self.timings["petsc_setup"] = self.timings.get("petsc_setup", 0.0) + sinfo.setup_s

@@ -311,7 +311,7 @@ def test_sources_push_against_compression():
 
 @pytest.mark.parametrize("laplacian", ["eq13", "consistent"])
 def test_consistent_laplacian_exact_for_hydrostatic_pressure(laplacian):
-    """With the corrected gradient subtracted (ppe._first_moment), the PPE operator is exact for a linear
+    """With the corrected gradient subtracted (ppe.first_moments), the PPE operator is exact for a linear
     field on the truncated supports under the free surface, so P = rho g (H - z) solves L(P) = 0 there;
     eq. (13) alone reads a spurious source of ~0.06 g / dx into it in the layer below the surface."""
     b = box(modes=(CLOSED, OPEN_HI))
@@ -332,6 +332,35 @@ def test_consistent_laplacian_exact_for_hydrostatic_pressure(laplacian):
         assert np.abs(residual).max() < 1e-9 * scale
     else:
         assert np.abs(residual[below_surface]).max() > 0.02 * scale
+
+
+def test_first_moments_from_the_correction_pass():
+    """The step takes the consistent Laplacian's first moments from the correction matrix's pass
+    (``moment_out``) instead of a pass of its own in the assembly: the same moments to rounding (the
+    summation order is the same; fastmath may reassociate), so the same matrix; the hydrostatic field
+    of the test above still solves it."""
+    b = box(modes=(CLOSED, OPEN_HI))
+    n = b["n"]
+    H_top = b["x"][b["top"], 1].max()
+    p_lin = RHO0 * 9.81 * (H_top - b["x"][:, 1])
+    col, rows, off, fix = setup(b, b["top"].copy(), hydrostatic=True, fix_values=np.where(b["top"], p_lin, 0))
+    skip = np.zeros(n, np.bool_)
+    lcorr, fused = np.zeros((n, 2, 2)), np.zeros((n, 2))
+    operators.correction_matrix(b["x"], b["mass"], b["rho"], np.arange(n), b["nl"].offsets, b["nl"].indices,
+                                H, b["dwfac"], 1e-3, skip, lcorr, ETA2, fused)
+    alone = np.zeros((n, 2))
+    ppe.first_moments(b["x"], b["mass"], b["rho"], lcorr, rows, rows.copy(), b["nl"].offsets, b["nl"].indices,
+                      H, b["dwfac"], ETA2, alone)
+    assert np.abs(fused[rows]).max() > 1e-3  # under the surface 0.037; 1e-17 in the interior
+    np.testing.assert_allclose(fused[rows], alone[rows], rtol=0, atol=1e-12 * np.abs(alone).max())
+    args = (b["x"], b["mass"], b["rho"], col, off, fix, np.zeros(rows.size), rows, rows.copy(), b["nl"], H,
+            b["dwfac"], ETA2, 0, lcorr)
+    a, c = ppe.assemble(*args), ppe.assemble(*args, moment=fused)
+    np.testing.assert_array_equal(a[0], c[0])
+    np.testing.assert_array_equal(a[1], c[1])
+    np.testing.assert_allclose(c[2], a[2], rtol=1e-12, atol=1e-12 * np.abs(a[2]).max())
+    residual = dense(*c[:3], rows.size) @ p_lin[rows] - c[3]
+    assert np.abs(residual).max() < 1e-9 * 9.81 / DX
 
 
 def test_rows_sized_by_the_density_pass():
