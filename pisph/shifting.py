@@ -25,7 +25,8 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
     vol = mass / rho
     for a in prange(rows.size):
         i = rows[a]
-        # grad C and grad u as scalars (no arrays per particle); their third row and column stay 0 in 2D
+        # grad C in scalars, grad u in a register tuple (no arrays per particle); their third row and
+        # column stay 0 in 2D
         c0 = c1 = c2 = 0.0
         g = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # grad u, row by row
         near = is_fs[i]

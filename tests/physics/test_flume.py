@@ -117,8 +117,9 @@ def test_laminar_junction_flow_has_a_horseshoe_vortex(laminar_cylinder):
     time-mean near-bed u on the upstream centreline reverses in front of the pile, the separation between
     0.25 and 1.5 D ahead of its face: potential flow confines the pile's pressure rise on that line to about
     a diameter (C_p = 1 - (1 - R^2/x^2)^2 is 0.21 one D ahead of the face), and nearer than 0.25 D (2.7 dx)
-    would be the corner alone. The vortex turns the downflow upstream along the bed. Measured: separation
-    0.86 D ahead of the face, near-bed u down to -0.38 U, downflow -0.72 U. The turbulent case's
+    would be the corner alone. The vortex turns the downflow upstream along the bed. Measured in two runs:
+    separation 0.86 and 0.75 D ahead of the face, near-bed u down to -0.38 and -0.36 U, downflow -0.72 and
+    -0.74 U. The turbulent case's
     log-law approach carries 0.75-0.79 U at z = dx one diameter upstream, which the same pressure rise only
     brings to rest (the xfail above)."""
     _, s = laminar_cylinder
