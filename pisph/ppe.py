@@ -11,7 +11,7 @@ from numba import njit, prange
 
 from . import kinds
 from .kernel import FASTMATH, grad_factor, offset
-from .operators import ppe_weight, transposed_product
+from .operators import ppe_weight, transposed_product, volumes
 
 SOURCES = ("density_invariant", "divergence_free", "hs", "hs_ecs")
 
@@ -99,6 +99,7 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, d
           row_start, moment, skip, consistent, raw_ptr, raw_col, raw_val, nnz, b, overflow):
     h_inv = 1.0 / h
     r2max = 4.0 * h * h
+    vol = volumes(mass, rho)
     for r in prange(rows.size):
         i = rows[r]
         a = qpos[r]
@@ -123,7 +124,7 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, d
             rr = np.sqrt(r2)
             aij = ppe_weight(rr, r2, mass[j], rho[i], rho[j], h_inv, dwfac, eta2)
             if consistent and not skip[j]:
-                aij -= mass[j] / rho[j] * grad_factor(rr, h_inv, dwfac) * (q0 * d0 + q1 * d1 + q2 * d2)
+                aij -= vol[j] * grad_factor(rr, h_inv, dwfac) * (q0 * d0 + q1 * d1 + q2 * d2)
             cj = col[j]
             if cj < 0:
                 bi -= aij * fix[j]

@@ -5,6 +5,7 @@ import numpy as np
 from numba import njit, prange
 
 from .kernel import offset, outer_acc, w, w_and_grad_factor
+from .operators import volumes
 
 TENSILE_R, TENSILE_N = 0.2, 4  # Lind et al. 2012 (Manchester ISPH defaults)
 MAX_SHIFT = 0.1  # cap per step, in units of dx
@@ -22,7 +23,7 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
     h_inv = 1.0 / h
     r2max = 4.0 * h * h
     w_dx_inv = 1.0 / w(dx, h_inv, wfac)
-    vol = mass / rho
+    vol = volumes(mass, rho)
     for a in prange(rows.size):
         i = rows[a]
         # grad C in scalars, grad u in a register tuple (no arrays per particle); their third row and
