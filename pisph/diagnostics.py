@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .integrate import all_finite
+
 
 class SimulationError(RuntimeError):
     """A run that cannot continue: the message says what, where and when."""
@@ -28,6 +30,9 @@ def _collective(domain, message: str | None) -> None:
 
 def check_finite(st, rows: np.ndarray, domain) -> None:
     message = None
+    if all_finite(rows, st.x, st.u, st.p):  # one pass; numpy below only to name what went wrong
+        _collective(domain, None)
+        return
     for name in ("x", "u", "p"):
         a = getattr(st, name)[rows]
         bad = ~np.isfinite(a) if a.ndim == 1 else ~np.all(np.isfinite(a), axis=1)

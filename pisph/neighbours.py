@@ -12,6 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+#: cells are radius / REACH wide: a neighbour lies at most REACH cells away along each axis
+REACH = 2
+
 
 @dataclass
 class NeighbourList:
@@ -20,11 +23,14 @@ class NeighbourList:
     indices: np.ndarray  # neighbour particle indices (self included)
     radius: float
     x_built: np.ndarray  # positions of all particles at build time
-    cell_key: np.ndarray  # cell of every particle; rows list neighbours in (cell, index) order
 
     @property
     def n_pairs(self) -> int:
         return int(self.offsets[-1])
+
+    @property
+    def longest_row(self) -> int:
+        return int(np.diff(self.offsets).max(initial=0))
 
 
 @njit(cache=True)
@@ -60,46 +66,62 @@ def _bin(cc, ncell, candidates, tie):
 
 
 @njit(parallel=True, cache=True)
-def _search(x, query, cc, ncell, start, members, r2max, offsets, indices, count_only):
+def _search(x, xs, query, cc, ncell, start, members, r2max, base, limit, indices, counts):
+    """Neighbours of each query row among the binned candidates (positions ``xs`` in bin order). Cells are
+    half the radius wide, so the 5 (x) cells of one (y, z) row are one run of ``members``: 25 runs in 3D
+    instead of 27 cells of the full radius, and 2.3 r^3 of candidates a row looked at instead of 27 r^3.
+    Row a's neighbours go to indices[base[a]:] while fewer than limit[a]; counts[a] counts them all."""
     dim = x.shape[1]
-    zr = 1 if dim == 3 else 0
+    zr = REACH if dim == 3 else 0
+    nx, ny, nz = ncell[0], ncell[1], ncell[2]
     for a in prange(query.size):
         i = query[a]
+        p0, p1 = x[i, 0], x[i, 1]
+        p2 = x[i, 2] if dim == 3 else 0.0
         cnt = 0
-        pos = 0 if count_only else offsets[a]
-        for dz in range(-zr, zr + 1):
-            cz = cc[i, 2] + dz
-            if cz < 0 or cz >= ncell[2]:
-                continue
-            for dy in range(-1, 2):
-                cy = cc[i, 1] + dy
-                if cy < 0 or cy >= ncell[1]:
-                    continue
-                for dx in range(-1, 2):
-                    cx = cc[i, 0] + dx
-                    if cx < 0 or cx >= ncell[0]:
-                        continue
-                    key = (cz * ncell[1] + cy) * ncell[0] + cx
-                    for b in range(start[key], start[key + 1]):
-                        j = members[b]
-                        r2 = 0.0
-                        for d in range(dim):
-                            t = x[i, d] - x[j, d]
-                            r2 += t * t
-                        if r2 < r2max:
-                            if not count_only:
-                                indices[pos + cnt] = j
-                            cnt += 1
-        if count_only:
-            offsets[a + 1] = cnt
+        pos = base[a]
+        lim = limit[a]
+        lo = max(cc[i, 0] - REACH, 0)
+        hi = min(cc[i, 0] + REACH, nx - 1)
+        for cz in range(max(cc[i, 2] - zr, 0), min(cc[i, 2] + zr, nz - 1) + 1):
+            for cy in range(max(cc[i, 1] - REACH, 0), min(cc[i, 1] + REACH, ny - 1) + 1):
+                row = (cz * ny + cy) * nx
+                for b in range(start[row + lo], start[row + hi + 1]):
+                    t0 = p0 - xs[b, 0]
+                    t1 = p1 - xs[b, 1]
+                    r2 = t0 * t0 + t1 * t1
+                    if dim == 3:
+                        t2 = p2 - xs[b, 2]
+                        r2 += t2 * t2
+                    if r2 < r2max:
+                        if cnt < lim:
+                            indices[pos + cnt] = members[b]
+                        cnt += 1
+        counts[a] = cnt
+
+
+@njit(cache=True)
+def _compact(buf, capacity, counts, offsets):
+    """Close the gaps of a list written ``capacity`` entries a row, in place: row a moves left from
+    a * capacity to offsets[a] <= a * capacity, onto entries already moved."""
+    for a in range(counts.size):
+        src = a * capacity
+        dst = offsets[a]
+        for k in range(counts[a]):
+            buf[dst + k] = buf[src + k]
 
 
 def build(x: np.ndarray, query: np.ndarray, candidates: np.ndarray, radius: float,
-          origin: np.ndarray | None = None, tie: np.ndarray | None = None) -> NeighbourList:
+          origin: np.ndarray | None = None, tie: np.ndarray | None = None, capacity: int = 0,
+          cell: float = 0.0) -> NeighbourList:
     """Neighbours within ``radius`` of each ``query`` particle among ``candidates`` (indices into x).
-    Cells of side ``radius`` on a grid anchored at ``origin`` (default: the candidates' lower corner);
-    within a cell, neighbours come in ``tie`` order (default: index). With a global origin and ``tie`` =
-    global ids the lists do not depend on how particles are split among ranks."""
+    Cells of side ``cell`` (at least and by default ``radius / REACH``) on a grid anchored at ``origin``
+    (default: the candidates' lower corner); within a cell, neighbours come in ``tie`` order (default:
+    index). With a global origin and ``tie`` = global ids the lists do not depend on how particles are
+    split among ranks; with a fixed ``cell`` a smaller radius lists a subset in the same order, so the
+    pair sums inside the support round alike whatever the skin. ``capacity``, a
+    bound on a row's length (the last list's longest row and some slack), spares the counting pass: the
+    rows are written that far apart and closed up; a row that does not fit falls back to counting."""
     dim = x.shape[1]
     query = np.ascontiguousarray(query, np.int64)
     candidates = np.ascontiguousarray(candidates, np.int64)
@@ -107,7 +129,9 @@ def build(x: np.ndarray, query: np.ndarray, candidates: np.ndarray, radius: floa
         origin = x[candidates].min(axis=0) if candidates.size else np.zeros(dim)
     if tie is None:
         tie = np.arange(x.shape[0], dtype=np.int64)
-    cc = _cell_coords(x, np.ascontiguousarray(origin, np.float64), 1.0 / radius)
+    if cell < radius / REACH:
+        cell = radius / REACH
+    cc = _cell_coords(x, np.ascontiguousarray(origin, np.float64), 1.0 / cell)
     in_use = np.zeros(x.shape[0], np.bool_)  # the union of rows and candidates, without a sort
     in_use[query] = True
     in_use[candidates] = True
@@ -118,15 +142,43 @@ def build(x: np.ndarray, query: np.ndarray, candidates: np.ndarray, radius: floa
     cc = np.clip(cc, 0, ncell - 1)  # particles outside rows and candidates are never visited
     ncell = np.ascontiguousarray(ncell, np.int64)
     start, members = _bin(cc, ncell, candidates, np.ascontiguousarray(tie, np.int64))
-    offsets = np.zeros(query.size + 1, np.int64)
-    _search(x, query, cc, ncell, start, members, radius * radius, offsets, np.empty(0, np.int32), True)
-    np.cumsum(offsets, out=offsets)
-    # int32: the list is the largest array of a step (~80 entries a particle in 3D), and a rank's
+    xs = np.ascontiguousarray(x[members])  # the candidates' positions in the order they are visited
+    r2max = radius * radius
+    nq = query.size
+    counts = np.empty(nq, np.int64)
+    offsets = np.zeros(nq + 1, np.int64)
+    # int32: the list is the largest array of a step (~60-80 entries a particle in 3D), and a rank's
     # particle indices stay far below 2^31
-    indices = np.empty(offsets[-1], np.int32)
-    _search(x, query, cc, ncell, start, members, radius * radius, offsets, indices, False)
-    key = (cc[:, 2] * ncell[1] + cc[:, 1]) * ncell[0] + cc[:, 0]
-    return NeighbourList(query, offsets, indices, radius, x.copy(), key)
+    indices = None
+    if capacity > 0:
+        buf = np.empty(nq * capacity, np.int32)
+        _search(x, xs, query, cc, ncell, start, members, r2max, np.arange(nq, dtype=np.int64) * capacity,
+                np.full(nq, capacity, np.int64), buf, counts)
+        if nq == 0 or counts.max() <= capacity:
+            np.cumsum(counts, out=offsets[1:])
+            _compact(buf, capacity, counts, offsets)
+            buf.resize(int(offsets[-1]), refcheck=False)  # shrinks in place: no second copy at the peak
+            indices = buf
+        else:
+            del buf
+    if indices is None:
+        _search(x, xs, query, cc, ncell, start, members, r2max, offsets[:-1], np.zeros(nq, np.int64),
+                np.empty(0, np.int32), counts)
+        np.cumsum(counts, out=offsets[1:])
+        indices = np.empty(offsets[-1], np.int32)
+        _search(x, xs, query, cc, ncell, start, members, r2max, offsets[:-1], counts.copy(), indices, counts)
+    return NeighbourList(query, offsets, indices, radius, x.copy())
+
+
+def cell_keys(x: np.ndarray, origin: np.ndarray, cell: float) -> np.ndarray:
+    """The (z, y, x)-lexicographic cell of each position on the grid ``build`` uses with this origin and
+    cell: numbering particles by it follows the order in which the lists visit them."""
+    if x.shape[0] == 0:
+        return np.zeros(0, np.int64)
+    cc = _cell_coords(x, np.ascontiguousarray(origin, np.float64), 1.0 / cell)
+    cc -= cc.min(axis=0)
+    span = cc.max(axis=0) + 1
+    return (cc[:, 2] * span[1] + cc[:, 1]) * span[0] + cc[:, 0]
 
 
 @njit(parallel=True, cache=True)

@@ -109,7 +109,9 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, d
         diag = 0.0
         bi = rhs_v[r]
         m = 1
-        ordered = True  # columns strictly increasing so far: nothing to sort or merge
+        top = raw_ptr[r + 1]
+        ns = 0  # entries out of column order (a dummy's column is its parent's), kept from top down
+        last = -1
         q0 = q1 = q2 = 0.0
         if consistent:
             q0, q1 = moment[i, 0], moment[i, 1]
@@ -134,17 +136,22 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, d
             else:
                 bi -= aij * off[j]
                 diag -= aij
-                if base + m == raw_ptr[r + 1]:  # a support count that does not match these positions
+                if base + m + ns == top:  # a support count that does not match these positions
                     overflow[0] = True
                     break
-                ordered = ordered and (m == 1 or cj > raw_col[base + m - 1])
-                raw_col[base + m] = cj
-                raw_val[base + m] = aij
-                m += 1
+                if cj > last:
+                    raw_col[base + m] = cj
+                    raw_val[base + m] = aij
+                    m += 1
+                    last = cj
+                else:
+                    ns += 1
+                    raw_col[top - ns] = cj
+                    raw_val[top - ns] = aij
         raw_val[base] = diag
         cnt = m
-        if not ordered:
-            cnt = _sort_and_merge(raw_col, raw_val, base, m)
+        if ns:
+            cnt = _merge_side(raw_col, raw_val, base, m, top, ns)
         if diag == 0.0:  # isolated unknown: pin it to zero rather than hand PETSc an empty row
             raw_val[base] = -1.0  # L-space: +1 in A = -L
             cnt = 1
@@ -153,30 +160,47 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, d
         b[r] = bi
 
 
-@njit(inline="always", cache=True)
-def _sort_and_merge(raw_col, raw_val, base, m):
-    """Sort a raw row's off-diagonal entries (base + 1 .. base + m - 1) by column and merge duplicates
-    (several dummies folding into one parent); rows are short and nearly sorted. Returns the row's
-    length, diagonal included."""
-    for p in range(base + 2, base + m):
-        cv = raw_col[p]
-        vv = raw_val[p]
-        q = p - 1
-        while q > base and raw_col[q] > cv:
-            raw_col[q + 1] = raw_col[q]
-            raw_val[q + 1] = raw_val[q]
-            q -= 1
-        raw_col[q + 1] = cv
-        raw_val[q + 1] = vv
+@njit(cache=True)
+def _merge_side(raw_col, raw_val, base, m, top, ns):
+    """Merge a raw row's out-of-order entries (``ns`` of them, stored from ``top`` down in arrival order)
+    into its increasing ones (base + 1 .. base + m - 1), and sum the entries of one column (several dummies
+    folding into one parent) in arrival order. A row has a few such entries: sorting only them and merging
+    costs a pass, where an insertion sort of the whole row moved every entry they jumped. Returns the
+    row's length, diagonal included."""
+    side_col = np.empty(ns, raw_col.dtype)
+    side_val = np.empty(ns)
+    for q in range(ns):  # stable insertion sort of the few
+        cv = raw_col[top - 1 - q]
+        vv = raw_val[top - 1 - q]
+        p = q - 1
+        while p >= 0 and side_col[p] > cv:
+            side_col[p + 1] = side_col[p]
+            side_val[p + 1] = side_val[p]
+            p -= 1
+        side_col[p + 1] = cv
+        side_val[p + 1] = vv
+    i = base + m - 1
+    k = ns - 1
+    o = base + m + ns - 1
+    while k >= 0:  # from the back: a column's increasing entry, which came first, stays before the others
+        if i > base and raw_col[i] > side_col[k]:
+            raw_col[o] = raw_col[i]
+            raw_val[o] = raw_val[i]
+            i -= 1
+        else:
+            raw_col[o] = side_col[k]
+            raw_val[o] = side_val[k]
+            k -= 1
+        o -= 1
     w = base + 1
-    for p in range(base + 2, base + m):
+    for p in range(base + 2, base + m + ns):
         if raw_col[p] == raw_col[w]:
             raw_val[w] += raw_val[p]
         else:
             w += 1
             raw_col[w] = raw_col[p]
             raw_val[w] = raw_val[p]
-    return w - base + 1 if m > 1 else 1
+    return w - base + 1
 
 
 @njit(cache=True)

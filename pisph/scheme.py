@@ -9,18 +9,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import freesurface, kinds, neighbours, operators, ppe, shifting, timestep, viscosity
+from . import freesurface, integrate, kinds, neighbours, operators, ppe, shifting, timestep, viscosity
 from .boundaries import walls
 from .diagnostics import SimulationError, check_finite, check_inside
 from .kernel import factors, w_array
 
-SKIN = 0.25  # Verlet skin in units of dx: lists are rebuilt when a particle moved more than half of it
+SKIN = 0.25  # the largest Verlet skin in dx (the halo's width allows for it); see ``next_skin``
+#: the smallest skin in dx: a fluid at rest would otherwise rebuild on round-off drift
+SKIN_MIN = 0.01
+#: B / C in dx: a list build (B) against the cost of the pairs a skin of one dx adds to every pair loop of a
+#: step (C); 3D tank of 58 212 particles, one core: B = 42 ms, C = 3 x 75 / 2.4 ms (29 ms for 0.39 of extra
+#: pairs), so the optimal skin is sqrt(2 d B / C) for a displacement of d dx a step (``next_skin``)
+BUILD_COST_DX = 0.45
 #: a rebuild inside a step cannot move particles between ranks; the next step's start migrates them when
 #: its skin is used up, or after this many steps at the latest (each particle moves at most cfl dx a step,
 #: so a rank's particles stray at most MIGRATE_EVERY cfl dx from its box, 1 dx at the usual cfl = 0.25,
 #: which the halo, built from their actual extent, covers). Migrating at every step start instead rebuilt
 #: the lists twice a step in the dam break.
 MIGRATE_EVERY = 4
+#: entries a neighbour-list row may grow by between two builds before the search counts again
+ROW_SLACK = 16
 
 
 @dataclass
@@ -58,7 +66,12 @@ class ISPHStep:
         d = case.discretisation
         self.dim, self.dx, self.h = case.dim, d.dx, d.h_factor * d.dx
         self.wfac, self.dwfac = factors(self.dim, self.h)
-        self.radius = 2.0 * self.h + SKIN * self.dx
+        self.skin = SKIN_MIN  # a fluid at rest keeps it; a moving one rebuilds after a step and adapts
+        self.radius = 2.0 * self.h + self.skin * self.dx
+        # cells for the largest skin whatever the skin: the lists' order, hence the sums, do not depend on it
+        self.cell = (2.0 * self.h + SKIN * self.dx) / neighbours.REACH
+        self.built_step = self.moved_at = 0.0
+        self.moved = 0.0
         self.eta2 = case.scheme.eta2_factor * self.h**2
         self.g = np.asarray(case.physics.gravity, float)
         self.accel = self.g + np.asarray(case.physics.body_force, float)
@@ -96,6 +109,12 @@ class ISPHStep:
     def rebuild(self, st, migrate: bool = True) -> None:
         """Ghosts, neighbour list and index maps. ``migrate`` False inside a step: the work arrays are
         indexed by particle, so no particle may change rank until the step ends."""
+        if self.moved_at > self.built_step:  # the last skin check saw how far this list's particles went
+            self.skin = next_skin(self.moved / self.dx, self.moved_at - self.built_step)
+        self.built_step = self.moved_at = st.step + (0.0 if migrate else 0.5)  # mid-step: at r*, half-way
+        radius_old, self.radius = self.radius, 2.0 * self.h + self.skin * self.dx
+        # a checkpoint follows a rebuild: with the skin, a restart lists and rebuilds as the run did
+        st.extra["verlet_skin"] = self.skin
         self.domain.setup(st, migrate)
         self.unmigrated = not migrate
         if migrate:
@@ -109,10 +128,17 @@ class ISPHStep:
         self.buffers = np.flatnonzero(kinds.mask(k[:n], kinds.BUFFERS))
         rows = np.concatenate([self.moving, self.solid, self.buffers])
         candidates = np.flatnonzero(~kinds.mask(k, kinds.ASLEEP))
-        origin = self.domain.grid_origin(st.x[candidates])
-        self.nl = neighbours.build(st.x, rows, candidates, self.radius, origin, st.gid)
+        # one fixed, global grid: the lists' order is the same whenever they are built, on any rank count
+        origin = self.domain.lo
+        # the last list's longest row bounds the new one's (particles moved under half a skin since),
+        # with slack for rows that gained neighbours: one search pass instead of a count and a fill
+        capacity = 0
+        if self.nl is not None:
+            capacity = int(self.nl.longest_row * (self.radius / radius_old) ** self.dim) + ROW_SLACK
+        self.nl = neighbours.build(st.x, rows, candidates, self.radius, origin, st.gid, capacity, self.cell)
         self.rows = rows
         self.n_moving = self.moving.size
+        self.wall_rows = walls.wall_rows(st.kind, self.moving, self.nl.offsets, self.nl.indices)
         # only owned dummies need their parent (an owned one or a ghost: the halo reaches as far as a
         # corner dummy's parent); a ghost dummy's pressure and flags come with the refreshes
         self.dummies = np.flatnonzero(kinds.mask(k[:n], kinds.DUMMIES))
@@ -147,6 +173,8 @@ class ISPHStep:
 
     def initialise(self, st) -> None:
         self.rebuilds = 0
+        self.skin = float(st.extra.get("verlet_skin", SKIN_MIN))
+        self.radius = 2.0 * self.h + self.skin * self.dx
         self.rebuild(st)
         if self.openbc is not None:  # after the first rebuild: every rank then holds only its share
             self.openbc.initialise(st)
@@ -192,12 +220,16 @@ class ISPHStep:
         self._tic("correction", t0)
         return info
 
-    def _skin_used(self, st) -> bool:
-        """Has any particle (on any rank) moved half the Verlet skin since the lists were built?"""
-        return self.domain.allreduce(neighbours.max_displacement(self.nl, st.x), "max") > 0.5 * SKIN * self.dx
+    def _skin_used(self, st, mid: bool = False) -> bool:
+        """Has any particle (on any rank) moved half the Verlet skin since the lists were built? ``mid``:
+        inside a step, at r*. The distance is kept for the next list's skin."""
+        moved = self.domain.allreduce(neighbours.max_displacement(self.nl, st.x), "max")
+        if np.isfinite(moved):
+            self.moved, self.moved_at = moved, st.step + (0.5 if mid else 0.0)
+        return moved > 0.5 * self.skin * self.dx
 
     def _maybe_rebuild(self, st, migrate: bool = True) -> bool:
-        if self._skin_used(st):
+        if self._skin_used(st, mid=not migrate):
             self.rebuild(st, migrate)
             return True
         return False
@@ -229,14 +261,12 @@ class ISPHStep:
         operators.viscous_sps_accel(st.x, u_visc, st.mass, st.rho, self.tau, mv, mv_off, nl.indices, self.h,
                                     self.dwfac, case.physics.nu, self._surface_viscosity(st, rho_n),
                                     self.eta2, self.sps, acc)
-        x_n = st.x[mv].copy()
-        u_n = st.u[mv].copy()
-        st.u[mv] = u_n + dt * (acc[mv] + self.accel)
-        st.x[mv] = x_n + dt * st.u[mv]
+        x_n, u_n, x_star = (np.empty((mv.size, self.dim)) for _ in range(3))
+        integrate.predict(st.x, st.u, acc, self.accel, mv, dt, x_n, u_n, x_star)
         if self.openbc is not None:
             self.openbc.advance(st, dt)
         dom.refresh(st, ("x", "u"))
-        return Work(rho_n, sig_n, eps_n, None, None, None, None, x_n, u_n, st.x[mv].copy(), dt)
+        return Work(rho_n, sig_n, eps_n, None, None, None, None, x_n, u_n, x_star, dt)
 
     def _length2(self, st) -> np.ndarray:
         """l^2 of the eddy viscosity nu_t = l^2 |S|: (Cs dx)^2 (SPS) or the mixing length over the bed."""
@@ -368,7 +398,10 @@ class ISPHStep:
         if self.openbc is not None:
             self.openbc.dirichlet(st, fs, fix)
             dom.refresh_array(fs, n)
-        col, unknowns = ppe.number_unknowns(st.kind, fs, n, 0, nl.cell_key)
+        # numbered by the cells the particles are in now, not when the lists were built: the matrix, hence
+        # the solve's rounding, does not depend on when that was (the skin, a restart)
+        col, unknowns = ppe.number_unknowns(st.kind, fs, n, 0, neighbours.cell_keys(st.x[:n], self.domain.lo,
+                                                                                    self.cell))
         row_start = dom.exscan(unknowns.size)
         col[unknowns] += row_start
         n_glob = dom.allreduce(unknowns.size)
@@ -424,16 +457,13 @@ class ISPHStep:
         acc_p = np.zeros((st.n, self.dim))
         operators.pressure_accel(st.x, st.p, st.mass, st.rho, st.rho0, self.lcorr, fs, self.skip, mv, mv_off,
                                  nl.indices, self.h, self.dwfac, self.correct, self.symmetric, acc_p)
-        st.u[mv] = st.u[mv] + dt * acc_p[mv]
-        if case.scheme.position_update == "centred":  # Shao & Lo 2003
-            st.x[mv] = wk.x_n + 0.5 * dt * (wk.u_n + st.u[mv])
-        else:  # MPS-style, first order
-            st.x[mv] = wk.x_n + dt * st.u[mv]
+        # centred: Shao & Lo 2003; else MPS-style, first order
+        integrate.correct(st.x, st.u, acc_p, mv, dt, wk.x_n, wk.u_n, case.scheme.position_update == "centred")
         if self.erosion is not None:
             self.erosion.settling_drift(st, dt)
         moved = np.zeros(st.n)
-        walls.keep_out(st.x, st.u, st.normal, st.kind, mv, mv_off, nl.indices, self.dx,
-                       self.erosion is not None, moved)
+        erodible = self.erosion is not None
+        walls.keep_out(st.x, st.u, st.normal, st.kind, *self.wall_rows, self.dx, erodible, moved)
         self.kept_out += int(np.count_nonzero(moved[mv] > 0))  # a run that needs it often is under-resolved
         if self.shift:
             self.domain.refresh(st, ("x", "u"))
@@ -447,9 +477,9 @@ class ISPHStep:
         check_finite(st, mv, dom)
         check_inside(st, dom, 0.5 * self.dx)
         dom.refresh(st, ("x", "u"))
-        umax = dom.allreduce(float(np.sqrt(np.max(np.sum(st.u[mv] ** 2, axis=1), initial=0.0))), "max")
-        amax = dom.allreduce(float(np.sqrt(np.max(np.sum((st.u[mv] - wk.u_n) ** 2, axis=1), initial=0.0)))
-                             / dt, "max")
+        umax2, du2 = integrate.extremes(st.u, wk.u_n, mv)
+        umax = dom.allreduce(float(np.sqrt(umax2)), "max")
+        amax = dom.allreduce(float(np.sqrt(du2)) / dt, "max")
 
         nu_t = dom.allreduce(float(self.nu_t.max(initial=0.0)), "max") if self.sps else 0.0
         # the applied body force limits dt even where the pressure balances it: in a fluid at rest the
@@ -473,6 +503,14 @@ class ISPHStep:
         info = StepInfo()
         info.umax = umax
         return info
+
+
+def next_skin(moved: float, steps: float) -> float:
+    """The Verlet skin (in dx) for the next list, from the largest displacement ``moved`` (dx) over the
+    ``steps`` the last list served: a build every s / 2d steps costs B 2d / s a step, the skin's pairs C s,
+    and their sum is least at s = sqrt(2 d B / C) (dynamic pair-list buffer, as in GROMACS)."""
+    d = moved / max(steps, 0.5)
+    return float(np.clip(np.sqrt(2.0 * d * BUILD_COST_DX), SKIN_MIN, SKIN))
 
 
 def lattice_sum(dim: int, h_factor: float) -> float:

@@ -69,6 +69,39 @@ def keep_out(x, u, normal, kind, rows, offsets, indices, dx, erodible, moved):
         moved[i] = np.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
 
 
+@njit(cache=True)
+def _touching(kind, offsets, indices, n_rows):
+    """Rows whose list holds a wall or bed particle."""
+    out = np.zeros(n_rows, np.bool_)
+    for a in range(n_rows):
+        for k in range(offsets[a], offsets[a + 1]):
+            if kind[indices[k]] == 2 or kind[indices[k]] == 4:  # WALL, BED
+                out[a] = True
+                break
+    return out
+
+
+@njit(cache=True)
+def _gather_rows(offsets, indices, pick, sub_offsets):
+    out = np.empty(sub_offsets[-1], indices.dtype)
+    for b in range(pick.size):
+        src = offsets[pick[b]]
+        for k in range(sub_offsets[b + 1] - sub_offsets[b]):
+            out[sub_offsets[b] + k] = indices[src + k]
+    return out
+
+
+def wall_rows(kind, rows, offsets, indices):
+    """The rows (and their lists, as a CSR of their own) that ``keep_out`` can act on: those with a wall
+    or bed particle in their neighbour list. Built with the list, it holds until the next build (the walls
+    stay put, and the list's radius is wider than the guard's reach), and spares the interior's rows: 4 of
+    6 ms on the 58k tank."""
+    pick = np.flatnonzero(_touching(kind, offsets, indices, rows.size))
+    sub_offsets = np.zeros(pick.size + 1, np.int64)
+    np.cumsum(offsets[pick + 1] - offsets[pick], out=sub_offsets[1:])
+    return rows[pick], sub_offsets, _gather_rows(offsets, indices, pick, sub_offsets)
+
+
 @njit(inline="always", cache=True)
 def _fluid_weight(x, mass, rho, kind, i, j, h_inv, wfac, r2max):
     """V_j W_ij of a water neighbour j of wall particle i (0 for other kinds and beyond the support)."""

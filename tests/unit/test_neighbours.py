@@ -133,3 +133,33 @@ def test_max_displacement(dim):
     assert neighbours.max_displacement(nl, x) == pytest.approx(expected, rel=1e-12)
     # a different particle count means the list is stale
     assert neighbours.max_displacement(nl, x[:-1]) == np.inf
+
+
+@pytest.mark.parametrize("dim, n, radius", [(2, 3000, 0.05), (3, 3000, 0.11)])
+def test_one_pass_search_with_a_capacity_equals_the_counting_one(dim, n, radius):
+    # the longest row as the bound fits exactly; a bound too small for some rows must fall back to
+    # counting, not cut them
+    x = _points(dim, n, radius, seed=31 + dim)
+    everyone = np.arange(n)
+    counted = neighbours.build(x, everyone, everyone, radius)
+    longest = counted.longest_row
+    assert longest == np.diff(counted.offsets).max()
+    for capacity in (longest, longest + 7, longest // 2):
+        one_pass = neighbours.build(x, everyone, everyone, radius, capacity=capacity)
+        np.testing.assert_array_equal(one_pass.offsets, counted.offsets)
+        np.testing.assert_array_equal(one_pass.indices, counted.indices)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_smaller_radius_on_the_same_cells_lists_a_subset_in_the_same_order(dim):
+    # what makes the Verlet skin a matter of cost only: on one grid, the pairs inside the kernel support
+    # come in the same order whatever the list's radius, so every pair sum rounds alike
+    x = _points(dim, 3000, 0.1, seed=41 + dim)
+    everyone = np.arange(x.shape[0])
+    big = neighbours.build(x, everyone, everyone, 0.1, cell=0.05)
+    small = neighbours.build(x, everyone, everyone, 0.08, cell=0.05)
+    assert small.n_pairs < big.n_pairs
+    for a in range(0, x.shape[0], 13):
+        row_big = big.indices[big.offsets[a]: big.offsets[a + 1]]
+        d2 = np.sum((x[row_big] - x[a]) ** 2, axis=1)
+        np.testing.assert_array_equal(small.indices[small.offsets[a]: small.offsets[a + 1]], row_big[d2 < 0.08**2])

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pisph import kinds
+from pisph import kinds, scheme
 from pisph.case import load_case
 from pisph.io.checkpoint import read_checkpoint
 from pisph.runner import RunFailed, Simulation
@@ -46,6 +46,38 @@ def test_restart_is_bit_for_bit(tmp_path):
     for name in ("x", "u", "p", "rho"):
         assert np.array_equal(getattr(a.state, name)[:n], getattr(b.state, name)[:n]), name
     assert a.state.t == b.state.t and a.state.dt == b.state.dt
+
+
+@pytest.mark.parametrize("case_name", ["dam_break_2d", "hydrostatic_2d"])
+def test_the_verlet_skin_changes_the_cost_not_the_result(tmp_path, monkeypatch, case_name):
+    # the adaptive skin decides when the lists are rebuilt and how many pairs beyond the support they carry;
+    # on one fixed grid, with the unknowns numbered by where the particles are and the preconditioner built
+    # every solve, only the vectorised sums' grouping of those zero terms may differ: round-off, 1e-15 of
+    # rho g H after 40 steps here. A pair inside the support missing from a list would cost its weight,
+    # (2 - q)^3 ~ 1e-6 of the density for a pair a hundredth of h inside.
+    runs = {}
+    for label in ("adaptive", "fixed"):
+        if label == "fixed":
+            monkeypatch.setattr(scheme, "SKIN_MIN", scheme.SKIN)
+        case = load_case(CASES / f"{case_name}.toml", quick=True,
+                         overrides=[f"output.dir={str(tmp_path / label)!r}", "solver.pc_reuse=1"])
+        sim = Simulation(case, overwrite=True, quiet=True, write_output=False)
+        builds = []
+        rebuild = sim.stepper.rebuild
+        monkeypatch.setattr(sim.stepper, "rebuild", lambda st, migrate=True: builds.append(
+            (st.step, sim.stepper.skin)) or rebuild(st, migrate))
+        sim.run(max_steps=40)
+        runs[label] = (sim.state, builds)
+    (a, builds_a), (b, builds_b) = runs["adaptive"], runs["fixed"]
+    assert {s for _, s in builds_b} <= {scheme.SKIN}
+    assert [k for k, _ in builds_a] != [k for k, _ in builds_b]
+    if case_name == "hydrostatic_2d":  # at rest: the skin stays small, the lists carry few extra pairs
+        assert len(builds_a) >= 2 and max(s for _, s in builds_a) < 0.2 * scheme.SKIN
+    n, dx = a.n_owned, case.discretisation.dx
+    p_scale = case.physics.rho0 * 9.81 * float(np.ptp(a.x[:n, -1]))
+    assert np.abs(a.x[:n] - b.x[:n]).max() < 1e-12 * dx
+    assert np.abs(a.u[:n] - b.u[:n]).max() < 1e-12
+    assert np.abs(a.p[:n] - b.p[:n]).max() < 1e-12 * p_scale
 
 
 def cli(*args, cwd):
