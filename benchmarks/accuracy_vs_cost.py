@@ -90,6 +90,7 @@ def observer(name: str, sim):
 
         def observe():
             if st.t > min(0.1, 0.5 * case.time.t_end):
+                fl = _fluid(st)  # each step: the list rebuilds sort the particles in memory
                 ue = poiseuille_startup(st.x[fl, 1], st.t, H, F, nu)
                 worst[0] = max(worst[0], float(np.sqrt(np.mean((st.u[fl, 0] - ue) ** 2) / np.mean(ue**2))))
         return observe, lambda: worst[0]
@@ -98,6 +99,7 @@ def observer(name: str, sim):
 
         def observe():
             if st.t > 0.9 * case.time.t_end:
+                fl = _fluid(st)
                 p_ref = rho0 * G * (H - st.x[fl, -1])
                 worst[0] = max(worst[0], float(np.sqrt(np.mean((st.p[fl] - p_ref) ** 2)) / (rho0 * G * H)))
         return observe, lambda: worst[0]

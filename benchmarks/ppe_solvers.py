@@ -474,6 +474,7 @@ def physics_run(name: str, overrides: list[str]) -> dict:
             T.append(st.t * np.sqrt(2 * G / L))
             Z.append(st.x[np.flatnonzero(st.kind[: st.n_owned] == kinds.FLUID), 0].max() / L)
         elif st.t > 0.9 * case.time.t_end:
+            fl = np.flatnonzero(st.kind[: st.n_owned] == kinds.FLUID)  # the rebuilds sort the particles
             p_ref = rho0 * G * (H - st.x[fl, -1])
             p_err.append(float(np.sqrt(np.mean((st.p[fl] - p_ref) ** 2)) / (rho0 * G * H)))
     out = {"steps": steps, "t_end": st.t, "wall_s": wall, "mean_iterations": its / max(steps, 1),

@@ -51,6 +51,10 @@ SOURCES = ("hs_ecs", "hs_ecs:0", "hs", "divergence_free", "density_invariant")
 G = 9.81
 
 
+def _fluid(st) -> np.ndarray:
+    return st.in_gid_order(st.kind[: st.n_owned] == kinds.FLUID)
+
+
 def run(case_file: str, variant: str, t_end: float) -> dict:
     source, _, alpha = variant.partition(":")
     overrides = [f'scheme.ppe_source="{source}"'] + ([f"scheme.density_relaxation={alpha}"] if alpha else [])
@@ -59,8 +63,7 @@ def run(case_file: str, variant: str, t_end: float) -> dict:
                                                       *overrides])
         sim = Simulation(case, overwrite=True, quiet=True, write_output=False)
     st = sim.state
-    fl = np.flatnonzero(st.kind[: st.n_owned] == kinds.FLUID)
-    x0 = st.x[fl].copy()
+    x0 = st.x[_fluid(st)].copy()
     H, rho0, dx = sim.scene.info["water_depth"], case.physics.rho0, case.discretisation.dx
     t, ke, perr, drift = [], [], [], []
     failure, t0 = None, time.perf_counter()
@@ -70,13 +73,14 @@ def run(case_file: str, variant: str, t_end: float) -> dict:
         except SimulationError as e:
             failure = str(e)
             break
+        fl = _fluid(st)  # in gid order: the list rebuilds sort the particles in memory
         p_ref = rho0 * G * (H - st.x[fl, -1])
         t.append(st.t)
         ke.append(kinetic_energy(st, fl))
         perr.append(float(np.sqrt(np.mean((st.p[fl] - p_ref) ** 2)) / (rho0 * G * H)))
         drift.append(float(np.max(np.linalg.norm(st.x[fl] - x0, axis=1)) / dx))
     # kinetic energy per unit of the column's potential energy scale, so 2D and 3D compare
-    scale = float(np.sum(st.mass[fl]) * G * H)
+    scale = float(np.sum(st.mass[_fluid(st)]) * G * H)
     return {"case": case.name, "source": variant, "steps": len(t), "wall_s": time.perf_counter() - t0,
             "failure": failure, "t": t, "ke_rel": [k / scale for k in ke], "p_err": perr, "drift_dx": drift}
 
@@ -137,10 +141,10 @@ def violent(variant: str, dx: float, t_end: float, cfl: float | None = None) -> 
                          overrides=[f"output.dir={tmp + '/run'!r}", *overrides])
         sim = Simulation(case, overwrite=True, quiet=True, write_output=False)
     st = sim.state
-    fl = np.flatnonzero(st.kind[: st.n_owned] == kinds.FLUID)
     rho0, H = case.physics.rho0, sim.scene.info["column_height"]
 
     def energy() -> float:
+        fl = _fluid(st)
         return kinetic_energy(st, fl) + float(np.sum(st.mass[fl] * G * st.x[fl, -1]))
 
     e0 = energy()
@@ -150,7 +154,7 @@ def violent(variant: str, dx: float, t_end: float, cfl: float | None = None) -> 
         t.append(st.t)
         dts.append(st.dt)
         e_rel.append(energy() / e0)
-        noise.append(pressure_noise(sim, fl, rho0 * G * H))
+        noise.append(pressure_noise(sim, _fluid(st), rho0 * G * H))
 
     t0 = time.perf_counter()
     failure = advance(sim, t_end, sample)

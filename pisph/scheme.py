@@ -115,6 +115,8 @@ class ISPHStep:
         radius_old, self.radius = self.radius, 2.0 * self.h + self.skin * self.dx
         # a checkpoint follows a rebuild: with the skin, a restart lists and rebuilds as the run did
         st.extra["verlet_skin"] = self.skin
+        if migrate:  # inside a step the work arrays are indexed by particle
+            self._sort_owned(st)
         self.domain.setup(st, migrate)
         self.unmigrated = not migrate
         if migrate:
@@ -135,6 +137,7 @@ class ISPHStep:
         capacity = 0
         if self.nl is not None:
             capacity = int(self.nl.longest_row * (self.radius / radius_old) ** self.dim) + ROW_SLACK
+            self.nl = self.wall_rows = None  # not alive beside the new list: the largest arrays of a step
         self.nl = neighbours.build(st.x, rows, candidates, self.radius, origin, st.gid, capacity, self.cell)
         self.rows = rows
         self.n_moving = self.moving.size
@@ -161,6 +164,16 @@ class ISPHStep:
         # laminar runs read no stress: a placeholder, not 9 doubles a particle
         self.tau = np.zeros((st.n if self.sps or self.wall_function else 1, self.dim, self.dim))
         self.rebuilds += 1
+
+    def _sort_owned(self, st) -> None:
+        """Owned particles in the order the lists visit them, by cell and then global id: a row's
+        neighbours then lie close in memory, where a flow scrambles them, and the wall and dummy particles,
+        which a scene lays out after the fluid, come next to the fluid they bound. The PPE assembly, the
+        loop that reads most per neighbour, took 32 -> 23 ms on the 58k tank (one core)."""
+        n = st.n_owned
+        order = np.lexsort((st.gid[:n], neighbours.cell_keys(st.x[:n], self.domain.lo, self.cell)))
+        if np.any(order != np.arange(n)):
+            st.permute_owned(order)
 
     def _moving_rows(self):
         nl = self.nl
@@ -400,8 +413,8 @@ class ISPHStep:
             dom.refresh_array(fs, n)
         # numbered by the cells the particles are in now, not when the lists were built: the matrix, hence
         # the solve's rounding, does not depend on when that was (the skin, a restart)
-        col, unknowns = ppe.number_unknowns(st.kind, fs, n, 0, neighbours.cell_keys(st.x[:n], self.domain.lo,
-                                                                                    self.cell))
+        key = neighbours.cell_keys(st.x[:n], self.domain.lo, self.cell)
+        col, unknowns = ppe.number_unknowns(st.kind, fs, n, 0, key, st.gid)
         row_start = dom.exscan(unknowns.size)
         col[unknowns] += row_start
         n_glob = dom.allreduce(unknowns.size)

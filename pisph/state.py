@@ -72,6 +72,20 @@ class ParticleState:
             setattr(self, name, np.concatenate([a[keep], added[name].astype(a.dtype, copy=False)]))
         self.n_owned = self.x.shape[0]
 
+    def in_gid_order(self, which: np.ndarray) -> np.ndarray:
+        """Indices of the owned particles where ``which`` (owned-sized mask) holds, in global-id order.
+        Each list rebuild sorts the particles in memory (by cell, ``ISPHStep._sort_owned``), so an index
+        names a particle until the next step only; in gid order the same particle keeps its place."""
+        idx = np.flatnonzero(which)
+        return idx[np.argsort(self.gid[idx], kind="stable")]
+
+    def permute_owned(self, order: np.ndarray) -> None:
+        """Owned particle k becomes owned[order[k]], in every field; the ghosts are left stale, so a
+        ``Domain.setup`` must follow."""
+        n = self.n_owned
+        for a in self.arrays().values():
+            a[:n] = a[:n][order]
+
     def copy(self) -> ParticleState:
         arrays = {k: v.copy() for k, v in self.arrays().items()}
         return ParticleState(dim=self.dim, n_owned=self.n_owned, t=self.t, step=self.step, dt=self.dt,

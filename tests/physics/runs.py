@@ -38,7 +38,8 @@ def run_and_post(name: str, run: Path, ranks: int = 2, timeout: float = 3600) ->
 
 
 def fluid(st) -> np.ndarray:
-    return np.flatnonzero(st.kind[: st.n_owned] == kinds.FLUID)
+    """The owned fluid particles in global-id order: ask again after each step, as the rebuilds sort them."""
+    return st.in_gid_order(st.kind[: st.n_owned] == kinds.FLUID)
 
 
 def read_curve(name: str) -> np.ndarray:

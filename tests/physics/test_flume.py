@@ -170,6 +170,7 @@ def test_periodic_precursor_follows_the_log_law(tmp_path):
     fl = np.flatnonzero(st.kind[: st.n_owned] == kinds.FLUID)
     u0 = st.u[fl, 0].mean()
     sim.run()
+    fl = np.flatnonzero(st.kind[: st.n_owned] == kinds.FLUID)  # the rebuilds sorted the particles anew
     gx = case.physics.body_force[0]
     drift = (st.u[fl, 0].mean() - u0) / (gx * st.t)
     assert abs(drift) < 0.1, drift

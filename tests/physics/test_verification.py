@@ -32,8 +32,8 @@ def run_tank(name, tmp_path):
     while st.t < sim.case.time.t_end - 1e-12:
         sim.stepper.step(st)
         if st.t > 0.9:
-            errors.append(pressure_error(sim, fl))
-    disp = np.linalg.norm(st.x[fl] - x0, axis=1) / sim.case.discretisation.dx
+            errors.append(pressure_error(sim, fluid(st)))
+    disp = np.linalg.norm(st.x[fluid(st)] - x0, axis=1) / sim.case.discretisation.dx
     return st, np.array(errors), disp
 
 
@@ -134,11 +134,11 @@ def test_poiseuille(tmp_path):
     """Transient within 5 % (relative L2, t > 0.1 s) of the series, steady profile within 3 %."""
     sim = simulation("poiseuille_2d", tmp_path)
     st, case = sim.state, sim.case
-    fl = fluid(st)
     H, F, nu = sim.scene.info["height"], case.physics.body_force[0], case.physics.nu
     worst = 0.0
     while st.t < case.time.t_end - 1e-12:
         sim.stepper.step(st)
+        fl = fluid(st)
         ue = poiseuille_startup(st.x[fl, 1], st.t, H, F, nu)
         err = np.sqrt(np.mean((st.u[fl, 0] - ue) ** 2) / np.mean(ue**2))
         if st.t > 0.1:
@@ -172,11 +172,11 @@ def test_open_channel_start_up(tmp_path):
     of u after 4 s)."""
     sim = simulation("open_channel_2d", tmp_path)
     st, case = sim.state, sim.case
-    fl = fluid(st)
     H, F, nu = sim.scene.info["water_depth"], case.physics.body_force[0], case.physics.nu
     worst, w_max = 0.0, 0.0
     while st.t < case.time.t_end - 1e-12:
         sim.stepper.step(st)
+        fl = fluid(st)
         ue = poiseuille_startup(st.x[fl, 1], st.t, 2 * H, F, nu)
         if st.t > 0.1:
             worst = max(worst, float(np.sqrt(np.mean((st.u[fl, 0] - ue) ** 2) / np.mean(ue**2))))

@@ -162,4 +162,5 @@ def test_a_smaller_radius_on_the_same_cells_lists_a_subset_in_the_same_order(dim
     for a in range(0, x.shape[0], 13):
         row_big = big.indices[big.offsets[a]: big.offsets[a + 1]]
         d2 = np.sum((x[row_big] - x[a]) ** 2, axis=1)
-        np.testing.assert_array_equal(small.indices[small.offsets[a]: small.offsets[a + 1]], row_big[d2 < 0.08**2])
+        row_small = small.indices[small.offsets[a]: small.offsets[a + 1]]
+        np.testing.assert_array_equal(row_small, row_big[d2 < 0.08**2])

@@ -48,6 +48,19 @@ def test_restart_is_bit_for_bit(tmp_path):
     assert a.state.t == b.state.t and a.state.dt == b.state.dt
 
 
+def _record_rebuilds(stepper, monkeypatch) -> list:
+    """(step, skin) of every list build of ``stepper`` from now on."""
+    builds = []
+    rebuild = stepper.rebuild
+
+    def recorded(st, migrate=True):
+        builds.append((st.step, stepper.skin))
+        rebuild(st, migrate)
+
+    monkeypatch.setattr(stepper, "rebuild", recorded)
+    return builds
+
+
 @pytest.mark.parametrize("case_name", ["dam_break_2d", "hydrostatic_2d"])
 def test_the_verlet_skin_changes_the_cost_not_the_result(tmp_path, monkeypatch, case_name):
     # the adaptive skin decides when the lists are rebuilt and how many pairs beyond the support they carry;
@@ -62,22 +75,19 @@ def test_the_verlet_skin_changes_the_cost_not_the_result(tmp_path, monkeypatch, 
         case = load_case(CASES / f"{case_name}.toml", quick=True,
                          overrides=[f"output.dir={str(tmp_path / label)!r}", "solver.pc_reuse=1"])
         sim = Simulation(case, overwrite=True, quiet=True, write_output=False)
-        builds = []
-        rebuild = sim.stepper.rebuild
-        monkeypatch.setattr(sim.stepper, "rebuild", lambda st, migrate=True: builds.append(
-            (st.step, sim.stepper.skin)) or rebuild(st, migrate))
+        runs[label] = (sim.state, _record_rebuilds(sim.stepper, monkeypatch))
         sim.run(max_steps=40)
-        runs[label] = (sim.state, builds)
     (a, builds_a), (b, builds_b) = runs["adaptive"], runs["fixed"]
     assert {s for _, s in builds_b} <= {scheme.SKIN}
     assert [k for k, _ in builds_a] != [k for k, _ in builds_b]
     if case_name == "hydrostatic_2d":  # at rest: the skin stays small, the lists carry few extra pairs
         assert len(builds_a) >= 2 and max(s for _, s in builds_a) < 0.2 * scheme.SKIN
     n, dx = a.n_owned, case.discretisation.dx
+    ia, ib = np.argsort(a.gid[:n]), np.argsort(b.gid[:n])  # each rebuild sorts the particles anew
     p_scale = case.physics.rho0 * 9.81 * float(np.ptp(a.x[:n, -1]))
-    assert np.abs(a.x[:n] - b.x[:n]).max() < 1e-12 * dx
-    assert np.abs(a.u[:n] - b.u[:n]).max() < 1e-12
-    assert np.abs(a.p[:n] - b.p[:n]).max() < 1e-12 * p_scale
+    assert np.abs(a.x[ia] - b.x[ib]).max() < 1e-12 * dx
+    assert np.abs(a.u[ia] - b.u[ib]).max() < 1e-12
+    assert np.abs(a.p[ia] - b.p[ib]).max() < 1e-12 * p_scale
 
 
 def cli(*args, cwd):
