@@ -170,15 +170,31 @@ def build(x: np.ndarray, query: np.ndarray, candidates: np.ndarray, radius: floa
     return NeighbourList(query, offsets, indices, radius, x.copy())
 
 
-def cell_keys(x: np.ndarray, origin: np.ndarray, cell: float) -> np.ndarray:
-    """The (z, y, x)-lexicographic cell of each position on the grid ``build`` uses with this origin and
-    cell: numbering particles by it follows the order in which the lists visit them."""
-    if x.shape[0] == 0:
-        return np.zeros(0, np.int64)
-    cc = _cell_coords(x, np.ascontiguousarray(origin, np.float64), 1.0 / cell)
-    cc -= cc.min(axis=0)
-    span = cc.max(axis=0) + 1
-    return (cc[:, 2] * span[1] + cc[:, 1]) * span[0] + cc[:, 0]
+#: global ids below 2^31 leave 2^32 cells for the (cell, gid) key of ``visit_keys``
+GID_BITS = 31
+
+
+@njit(cache=True)
+def _visit_keys(x, gid, lo, inv_cell, span):
+    out = np.empty(x.shape[0], np.int64)
+    for i in range(x.shape[0]):
+        k = 0
+        for d in range(x.shape[1] - 1, -1, -1):
+            c = int(np.floor((x[i, d] - lo[d]) * inv_cell)) + REACH  # strays below lo stay in range
+            k = k * span[d] + min(max(c, 0), span[d] - 1)
+        out[i] = (k << GID_BITS) + gid[i]
+    return out
+
+
+def visit_keys(x: np.ndarray, gid: np.ndarray, lo: np.ndarray, hi: np.ndarray, cell: float) -> np.ndarray:
+    """One int64 per particle that orders particles as the lists visit them: by their (z, y, x)-
+    lexicographic cell on the grid ``build`` uses with origin ``lo`` and this cell, then by global id.
+    Numbering particles by it makes the result independent of their order in memory."""
+    span = np.ceil((np.asarray(hi) - lo) / cell).astype(np.int64) + 2 * REACH + 1
+    if np.prod(span.astype(float)) >= 2.0 ** (62 - GID_BITS) or gid.size and gid.max() >= 2**GID_BITS:
+        raise ValueError(f"visit_keys: {span} cells or global ids up to {gid.max()} overflow a 64-bit key")
+    return _visit_keys(x, np.ascontiguousarray(gid, np.int64), np.ascontiguousarray(lo, np.float64),
+                       1.0 / cell, span)
 
 
 @njit(parallel=True, cache=True)

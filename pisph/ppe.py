@@ -34,17 +34,17 @@ def rhs(source: str, dt: float, rho_star, rho0, sig_star, div_star, eps_n, sig_n
     return out - relaxation * eps_n / (dt * dt) if relaxation else out
 
 
-def number_unknowns(kind, free_surface, n_owned, row_start, cell_key=None, gid=None):
+def number_unknowns(kind, free_surface, n_owned, row_start, visit_key=None):
     """Global row of each owned unknown (fluid, turbid, wall, bed, buffer not Dirichlet), else -1.
-    Numbered in the neighbour list's (cell, global id) order when ``cell_key`` and ``gid`` are given: the
-    columns of a row then come out nearly sorted, and merging them costs little; and the matrix, hence
-    the solve's rounding, does not depend on the particles' order in memory."""
+    Numbered in the neighbour list's (cell, global id) order when ``visit_key`` (``neighbours.visit_keys``)
+    is given: the columns of a row then come out nearly sorted, and merging them costs little; and the
+    matrix, hence the solve's rounding, does not depend on the particles' order in memory."""
     k = kind[:n_owned]
     is_unknown = kinds.mask(k, kinds.MOVING + kinds.SOLID + kinds.BUFFERS) & ~free_surface[:n_owned]
     col = np.full(kind.shape[0], -1, np.int64)
     idx = np.flatnonzero(is_unknown)
-    if cell_key is not None:
-        idx = idx[np.lexsort((gid[idx], cell_key[idx]))]
+    if visit_key is not None:
+        idx = idx[np.argsort(visit_key[idx])]
     col[idx] = row_start + np.arange(idx.size)
     return col, idx
 

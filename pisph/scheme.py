@@ -171,7 +171,8 @@ class ISPHStep:
         which a scene lays out after the fluid, come next to the fluid they bound. The PPE assembly, the
         loop that reads most per neighbour, took 32 -> 23 ms on the 58k tank (one core)."""
         n = st.n_owned
-        order = np.lexsort((st.gid[:n], neighbours.cell_keys(st.x[:n], self.domain.lo, self.cell)))
+        order = np.argsort(neighbours.visit_keys(st.x[:n], st.gid[:n], self.domain.lo, self.domain.hi,
+                                                 self.cell))
         if np.any(order != np.arange(n)):
             st.permute_owned(order)
 
@@ -413,8 +414,8 @@ class ISPHStep:
             dom.refresh_array(fs, n)
         # numbered by the cells the particles are in now, not when the lists were built: the matrix, hence
         # the solve's rounding, does not depend on when that was (the skin, a restart)
-        key = neighbours.cell_keys(st.x[:n], self.domain.lo, self.cell)
-        col, unknowns = ppe.number_unknowns(st.kind, fs, n, 0, key, st.gid)
+        key = neighbours.visit_keys(st.x[:n], st.gid[:n], self.domain.lo, self.domain.hi, self.cell)
+        col, unknowns = ppe.number_unknowns(st.kind, fs, n, 0, key)
         row_start = dom.exscan(unknowns.size)
         col[unknowns] += row_start
         n_glob = dom.allreduce(unknowns.size)
