@@ -66,8 +66,6 @@ class ISPHStep:
         d = case.discretisation
         self.dim, self.dx, self.h = case.dim, d.dx, d.h_factor * d.dx
         self.wfac, self.dwfac = factors(self.dim, self.h)
-        self.skin = SKIN_MIN  # a fluid at rest keeps it; a moving one rebuilds after a step and adapts
-        self.radius = 2.0 * self.h + self.skin * self.dx
         # cells for the largest skin whatever the skin: the lists' order, hence the sums, do not depend on it
         self.cell = (2.0 * self.h + SKIN * self.dx) / neighbours.REACH
         self.built_step = self.moved_at = 0.0
@@ -97,6 +95,14 @@ class ISPHStep:
             from .sediment.erosion import Erosion
 
             self.erosion = Erosion(case, domain)
+        # The skin adapts (``next_skin``) except in flumes: there the open boundaries' exchange waits for
+        # the skin to be used up, so the skin sets when inlet particles turn fluid, and the coarse
+        # cylinder's stagnation C_p, which reads the level next to the inlet (0.18 per mm), came out 1.86
+        # with the adaptive skin against 1.32 with the fixed one (1.37 before it; downflow -0.23 / -0.20,
+        # the cost 269 / 296 s). Until that coupling is understood flumes keep the fixed skin.
+        self.adaptive_skin = self.openbc is None
+        self.skin = SKIN_MIN if self.adaptive_skin else SKIN
+        self.radius = 2.0 * self.h + self.skin * self.dx
         self.nl = None
         self.kept_out = 0  # particle-steps the no-penetration guard acted on (this rank)
         self.skin_checked = False
@@ -109,7 +115,7 @@ class ISPHStep:
     def rebuild(self, st, migrate: bool = True) -> None:
         """Ghosts, neighbour list and index maps. ``migrate`` False inside a step: the work arrays are
         indexed by particle, so no particle may change rank until the step ends."""
-        if self.moved_at > self.built_step:  # the last skin check saw how far this list's particles went
+        if self.adaptive_skin and self.moved_at > self.built_step:  # how far this list's particles went
             self.skin = next_skin(self.moved / self.dx, self.moved_at - self.built_step)
         self.built_step = self.moved_at = st.step + (0.0 if migrate else 0.5)  # mid-step: at r*, half-way
         radius_old, self.radius = self.radius, 2.0 * self.h + self.skin * self.dx
@@ -187,7 +193,7 @@ class ISPHStep:
 
     def initialise(self, st) -> None:
         self.rebuilds = 0
-        self.skin = float(st.extra.get("verlet_skin", SKIN_MIN))
+        self.skin = float(st.extra.get("verlet_skin", self.skin))
         self.radius = 2.0 * self.h + self.skin * self.dx
         self.rebuild(st)
         if self.openbc is not None:  # after the first rebuild: every rank then holds only its share
