@@ -96,10 +96,10 @@ class ISPHStep:
 
             self.erosion = Erosion(case, domain)
         # The skin adapts (``next_skin``) except in flumes: there the open boundaries' exchange waits for
-        # the skin to be used up, so the skin sets when inlet particles turn fluid, and the coarse
-        # cylinder's stagnation C_p, which reads the level next to the inlet (0.18 per mm), came out 1.86
-        # with the adaptive skin against 1.32 with the fixed one (1.37 before it; downflow -0.23 / -0.20,
-        # the cost 269 / 296 s). Until that coupling is understood flumes keep the fixed skin.
+        # the skin to be used up, so the skin sets when inlet particles turn fluid. The coarse cylinder's
+        # stagnation C_p came out 1.51 with the adaptive skin against 1.41-1.43 with the fixed one (three
+        # runs; ``pisph post``'s level-independent C_p), within the runs' scatter but at the test's bound,
+        # and the skin sits at 0.18-0.25 dx there anyway: flumes keep the fixed skin until more runs tell.
         self.adaptive_skin = self.openbc is None
         self.skin = SKIN_MIN if self.adaptive_skin else SKIN
         self.radius = 2.0 * self.h + self.skin * self.dx

@@ -4,8 +4,10 @@ the bed shear stress map around the pile normalised by its undisturbed value (th
 vorticity and streamlines at given heights, the horseshoe vortex, and for a flume without a cylinder the
 mean velocity, free surface and particle budget over time.
 
-Heights are above the bed (z = 0). Pressure coefficients: C_p = (p - rho0 g (eta - z)) / (rho0 U^2 / 2)
-with eta the free-surface level measured upstream, next to the inlet, and U the inflow's depth mean.
+Heights are above the bed (z = 0). Pressure coefficients: on the pile C_p = (p - p_inf(z)) / (rho0 U^2 / 2)
+with p_inf the static pressure of the approach flow at the same height, interpolated next to the inlet
+(and, for comparison, against rho0 g (eta - z) with eta the level measured there); on the bed against
+rho0 g eta. U is the inflow's depth mean.
 """
 
 from __future__ import annotations
@@ -212,7 +214,7 @@ def cylinder_report(run: Path, fl: Flume, t_from: float, out: Path | None = None
     wz = fl.dx * np.arange(1, max(2, int(0.5 * fl.depth / fl.dx)) + 1)
     WX, WZ = np.meshgrid(wx[wx < fl.x_out - 2 * fl.h], wz)
     wake_pts = np.column_stack([WX.ravel(), np.full(WX.size, fl.yc), WZ.ravel()])
-    series, cp_st, cp_bed, hs_u, face_w, wake_u = [], [], [], [], [], []
+    series, cp_st, cp_st_level, cp_bed, hs_u, face_w, wake_u = [], [], [], [], [], [], []
     first = read_snapshot(files[0])
     bed = bed_particles(first, fl)
     st_idx = stagnation_wall(first, fl)
@@ -220,6 +222,12 @@ def cylinder_report(run: Path, fl: Flume, t_from: float, out: Path | None = None
     bed_line = bed_line[np.argsort(first["x"][bed_line, 0])]
     times = []
     st_gid, line_gid = first["gid"][st_idx], first["gid"][bed_line]
+    # the static pressure p_inf(z) of the approach flow at the stagnation line's heights, where the level
+    # is measured: C_p against it does not hinge on the level, whose 1 mm is 0.18 of C_p (over four coarse
+    # cylinder runs of equivalent code C_p came out 1.32-1.86 against the level, 1.41-1.51 against p_inf)
+    z_st = first["x"][st_idx, 2]
+    inf_pts = np.column_stack([np.full(z_st.size, fl.x_in + 2 * fl.h + 2 * fl.dx), np.full(z_st.size, fl.yc),
+                               z_st])
     # the time-averaged bed shear map, per lattice column over a moving bed, per particle over a fixed one
     surface = bed_particles(first, fl, moving)
     cols, pick = np.unique(_bed_keys(first, surface, fl, moving), return_index=True)
@@ -233,7 +241,9 @@ def cylinder_report(run: Path, fl: Flume, t_from: float, out: Path | None = None
         times.append(s["t"])
         g = interpolate(s, fl, gpts)
         series.append(g[:, [0, 2]])
-        cp_st.append((_take(s["p"], st_s) - fl.rho0 * fl.g * (eta - _take(s["x"][:, 2], st_s))) / fl.dynamic)
+        p_st = _take(s["p"], st_s)
+        cp_st.append((p_st - interpolate(s, fl, inf_pts)[:, -1]) / fl.dynamic)
+        cp_st_level.append((p_st - fl.rho0 * fl.g * (eta - _take(s["x"][:, 2], st_s))) / fl.dynamic)
         cp_bed.append((_take(s["p"], bl) - fl.rho0 * fl.g * eta) / fl.dynamic)
         b = bed_particles(s, fl, moving)
         c, t = _bed_keys(s, b, fl, moving), bed_shear(s, fl, b)
@@ -260,7 +270,7 @@ def cylinder_report(run: Path, fl: Flume, t_from: float, out: Path | None = None
     k = int(np.flatnonzero(ring)[np.nanargmax(amp[ring])])
     angle = math.degrees(math.atan2(abs(xb[k, 1] - fl.yc), -(xb[k, 0] - fl.xc)))
     cp_st_mean = np.nanmean(np.array(cp_st), axis=0)
-    z_st = first["x"][st_idx, 2]
+    cp_level_mean = np.nanmean(np.array(cp_st_level), axis=0)
     upper = (z_st >= 0.5 * fl.depth) & (z_st <= fl.depth - fl.dx + 1e-9)
     hs_mean = np.nanmean(np.array(hs_u), axis=0)
     hs_x = _first_downstream_sign_change(near, hs_mean)
@@ -270,6 +280,8 @@ def cylinder_report(run: Path, fl: Flume, t_from: float, out: Path | None = None
         "D": fl.D, "depth": fl.depth, "dx": fl.dx,
         "cp_stagnation_upper_max": float(np.nanmax(cp_st_mean[upper])) if np.any(upper) else math.nan,
         "cp_stagnation_upper_mean": float(np.nanmean(cp_st_mean[upper])) if np.any(upper) else math.nan,
+        "cp_stagnation_upper_mean_level_ref": float(np.nanmean(cp_level_mean[upper])) if np.any(upper)
+        else math.nan,
         "downflow_min_w_over_U": float(np.nanmin(np.nanmean(np.array(face_w), axis=0)) / fl.U),
         "horseshoe_separation_x": hs_x,
         "horseshoe_distance_over_D": (fl.xc - fl.R - hs_x) / fl.D if math.isfinite(hs_x) else math.nan,

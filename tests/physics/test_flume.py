@@ -77,8 +77,9 @@ def test_cylinder_downflow_and_wake(cylinder):
 def test_cylinder_stagnation_pressure(cylinder):
     """C_p ~ 1 on the upstream stagnation line in the upper half of the depth (Roulund et al. 2005, Fig. 5
     of the paper). By Bernoulli it is (u(z)/U)^2 of the approach flow, 1.1-1.16 for the log law at z = 0.4-
-    0.5 m; the bound is wide because C_p reads the level next to the inlet, and 1 mm of level is 0.18 of C_p
-    (measured 1.29 and 1.37 in two runs)."""
+    0.5 m. Against the approach flow's static pressure at the same height (``pisph post``) four runs of
+    equivalent code gave 1.41-1.51; against the level next to the inlet, of which 1 mm is 0.18 of C_p, the
+    same runs scattered over 1.32-1.86. The bound is wide for that scatter."""
     _, s = cylinder
     assert 0.6 < s["cp_stagnation_upper_mean"] < 1.5, s
 
