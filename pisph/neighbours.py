@@ -192,7 +192,8 @@ def visit_keys(x: np.ndarray, gid: np.ndarray, lo: np.ndarray, hi: np.ndarray, c
     Numbering particles by it makes the result independent of their order in memory."""
     span = np.ceil((np.asarray(hi) - lo) / cell).astype(np.int64) + 2 * REACH + 1
     if np.prod(span.astype(float)) >= 2.0 ** (62 - GID_BITS) or gid.size and gid.max() >= 2**GID_BITS:
-        raise ValueError(f"visit_keys: {span} cells or global ids up to {gid.max()} overflow a 64-bit key")
+        raise ValueError(f"visit_keys: {span} cells or global ids up to {gid.max(initial=0)} overflow "
+                         "a 64-bit key")
     return _visit_keys(x, np.ascontiguousarray(gid, np.int64), np.ascontiguousarray(lo, np.float64),
                        1.0 / cell, span)
 
