@@ -69,8 +69,9 @@ def _bin(cc, ncell, candidates, tie):
 def _search(x, xs, query, cc, ncell, start, members, r2max, base, limit, indices, counts):
     """Neighbours of each query row among the binned candidates (positions ``xs`` in bin order). Cells are
     half the radius wide, so the 5 (x) cells of one (y, z) row are one run of ``members``: 25 runs in 3D
-    instead of 27 cells of the full radius, and 2.3 r^3 of candidates a row looked at instead of 27 r^3.
-    Row a's neighbours go to indices[base[a]:] while fewer than limit[a]; counts[a] counts them all."""
+    instead of 27 cells of the full radius, and 125 (r/2)^3 = 15.6 r^3 of candidates a row looks at
+    instead of 27 r^3. Row a's neighbours go to indices[base[a]:] while fewer than limit[a]; counts[a]
+    counts them all."""
     dim = x.shape[1]
     zr = REACH if dim == 3 else 0
     nx, ny, nz = ncell[0], ncell[1], ncell[2]
