@@ -19,18 +19,24 @@ def volumes(mass, rho):
 
 @njit(parallel=True, cache=True, fastmath=FASTMATH)
 def density_rate(x, u, mass, rho, rho0, kind, query, offsets, indices, h, wfac, dwfac, rho_out, sig_out,
-                 divr_out, wet_out, support_out=None):
+                 divr_out=None, wet_out=None, support_out=None):
     """Summation density, Wang et al. 2018 eq. (9); the HS rate sig_i = (1/rho0_i) sum_j M_j u_ij.grad_i W_ij
     (SPEC 3.5, the exact time derivative of eq. (9)); div r = -sum_j V_j r_ij.grad_i W_ij (Lee et al. 2008);
     and ``wet_out``, the part of the summation density carried by water (fluid, TWP and buffer particles).
-    ``support_out`` (optional): the number of neighbours inside the kernel support, self included, which
-    sizes the PPE rows at these positions (``ppe.assemble``) without a pass of its own.
+    ``support_out``: the number of neighbours inside the kernel support, self included, which sizes the
+    PPE rows at these positions (``ppe.assemble``) without a pass of its own. The last three are optional:
+    numba compiles the pass without the sums of those left out (None), as at r^n, which needs rho and sig
+    only (a fifth of the pass).
     """
     dim = x.shape[1]
     h_inv = 1.0 / h
     r2max = 4.0 * h * h
-    vol = volumes(mass, rho)
-    water = np.where((kind <= 1) | (kind >= 7), 1.0, 0.0)  # FLUID, TURBID, INLET, OUTLET
+    n_all = x.shape[0]
+    vol = volumes(mass, rho) if divr_out is not None else np.zeros(1)
+    water = np.zeros(n_all if wet_out is not None else 1)
+    if wet_out is not None:
+        for j in range(n_all):
+            water[j] = 1.0 if kind[j] <= 1 or kind[j] >= 7 else 0.0  # FLUID, TURBID, INLET, OUTLET
     for a in prange(query.size):
         i = query[a]
         s_rho = 0.0
@@ -42,20 +48,25 @@ def density_rate(x, u, mass, rho, rho0, kind, query, offsets, indices, h, wfac, 
             j = indices[k]
             d0, d1, d2 = offset(x, i, j)
             r2 = d0 * d0 + d1 * d1 + d2 * d2
-            inside += r2 < r2max
             wv, f = w_and_grad_factor(np.sqrt(r2), h_inv, wfac, dwfac)  # grad_i W_ij = f r_ij
             wij = mass[j] * wv
             s_rho += wij
-            s_wet += wij * water[j]
             uij_rij = (u[i, 0] - u[j, 0]) * d0 + (u[i, 1] - u[j, 1]) * d1
             if dim == 3:
                 uij_rij += (u[i, 2] - u[j, 2]) * d2
             s_sig += mass[j] * f * uij_rij
-            s_divr -= vol[j] * f * r2
+            if support_out is not None:
+                inside += r2 < r2max
+            if wet_out is not None:
+                s_wet += wij * water[j]
+            if divr_out is not None:
+                s_divr -= vol[j] * f * r2
         rho_out[i] = s_rho
         sig_out[i] = s_sig / rho0[i]
-        divr_out[i] = s_divr
-        wet_out[i] = s_wet
+        if divr_out is not None:
+            divr_out[i] = s_divr
+        if wet_out is not None:
+            wet_out[i] = s_wet
         if support_out is not None:
             support_out[i] = inside
 

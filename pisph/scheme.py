@@ -40,7 +40,7 @@ class Work:
     eps_n: np.ndarray  # density error at r^n
     sig_s: np.ndarray  # HS rate at r*
     div_s: np.ndarray | None  # velocity divergence at r* (divergence-free source only)
-    divr: np.ndarray  # div r at r*
+    divr: np.ndarray | None  # div r at r* (the div_r free-surface criterion only)
     wet: np.ndarray  # fluid part of the summation density at r*
     x_n: np.ndarray  # r^n of the moving particles
     u_n: np.ndarray  # u^n of the moving particles
@@ -261,9 +261,8 @@ class ISPHStep:
         rows = self.rows
         rho_n = st.rho.copy()
         sig_n = np.zeros(st.n)
-        scratch = np.zeros(st.n)
         operators.density_rate(st.x, st.u, st.mass, st.rho, st.rho0, st.kind, rows, nl.offsets, nl.indices,
-                               self.h, self.wfac, self.dwfac, rho_n, sig_n, scratch, scratch.copy())
+                               self.h, self.wfac, self.dwfac, rho_n, sig_n)
         eps_n = rho_n / (st.rho0 * self.lattice_density) - 1.0
         st.rho[rows] = rho_n[rows]  # viscous and SPS terms at r^n read V_j = M_j / rho^n_j (SPEC 2.2)
         dom.refresh(st, ("rho",))
@@ -344,7 +343,9 @@ class ISPHStep:
         nl, dom = self.nl, self.domain
         rows = self.rows
         rho_s = st.rho.copy()
-        wk.sig_s, wk.divr, wk.wet = np.zeros(st.n), np.zeros(st.n), np.zeros(st.n)
+        wk.sig_s, wk.wet = np.zeros(st.n), np.zeros(st.n)
+        # div r only for its free-surface criterion: the density criterion's pass is a tenth cheaper without
+        wk.divr = np.zeros(st.n) if self.case.scheme.free_surface == "div_r" else None
         wk.support = np.zeros(st.n, np.int64)
         u_src = st.u
         if self.hydrostatic_neumann:

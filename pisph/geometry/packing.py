@@ -28,9 +28,9 @@ def pack(st, dx: float, h: float, threshold: float, sweeps: int = SWEEPS) -> flo
     rho_full = st.rho0 * lattice_sum(dim, h / dx)
     for _ in range(sweeps):
         nl = neighbours.build(st.x, rows, cand, 2.0 * h)
-        rho, sig, divr, wet = (np.zeros(st.n) for _ in range(4))
+        rho, sig = np.zeros(st.n), np.zeros(st.n)
         operators.density_rate(st.x, st.u, st.mass, st.rho, st.rho0, st.kind, rows, nl.offsets, nl.indices, h,
-                               wfac, dwfac, rho, sig, divr, wet)
+                               wfac, dwfac, rho, sig)
         st.rho[rows] = rho[rows]
         fs = np.zeros(st.n, np.bool_)
         fs[rows] = rho[rows] < threshold * rho_full[rows]

@@ -182,6 +182,14 @@ def bed_shear(snap, fl: Flume, idx: np.ndarray) -> np.ndarray:
     return fl.rho0 * KAPPA**2 * ut**2
 
 
+def _time_mean(samples: list) -> np.ndarray:
+    """The mean over the snapshots, NaN where none had a value (a height above the water, a moving bed's
+    particle gone), without numpy's "mean of empty slice" warning."""
+    a = np.array(samples, dtype=float)
+    n = np.count_nonzero(np.isfinite(a), axis=0)
+    return np.where(n > 0, np.nansum(a, axis=0) / np.maximum(n, 1), np.nan)
+
+
 def by_gid(gid: np.ndarray, wanted: np.ndarray) -> np.ndarray:
     """Indices of the particles with global ids ``wanted`` in a snapshot's ``gid``; -1 for one that is
     gone (an eroded bed particle carried out of the flume)."""
@@ -294,12 +302,12 @@ def cylinder_report(run: Path, fl: Flume, t_from: float, out: Path | None = None
     ring = r < fl.R + fl.D
     k = int(np.flatnonzero(ring)[np.nanargmax(amp[ring])])
     angle = math.degrees(math.atan2(abs(xb[k, 1] - fl.yc), -(xb[k, 0] - fl.xc)))
-    cp_st_mean = np.nanmean(np.array(cp_st), axis=0)
-    cp_wall_mean = np.nanmean(np.array(cp_st_wall), axis=0)
+    cp_st_mean = _time_mean(cp_st)
+    cp_wall_mean = _time_mean(cp_st_wall)
     upper = (z_st >= 0.5 * fl.depth) & (z_st <= fl.depth - fl.dx + 1e-9)
-    hs_mean = np.nanmean(np.array(hs_u), axis=0)
+    hs_mean = _time_mean(hs_u)
     hs_x = _first_downstream_sign_change(near, hs_mean)
-    g_mean = np.nanmean(np.array(series), axis=0)
+    g_mean = _time_mean(series)
     summary = {
         "t_from": float(times[0]), "t_to": float(times[-1]), "snapshots": n, "U": fl.U, "u_star": fl.u_star,
         "D": fl.D, "depth": fl.depth, "dx": fl.dx,
@@ -307,11 +315,11 @@ def cylinder_report(run: Path, fl: Flume, t_from: float, out: Path | None = None
         "cp_stagnation_upper_mean": float(np.nanmean(cp_st_mean[upper])) if np.any(upper) else math.nan,
         "cp_stagnation_upper_mean_wall": float(np.nanmean(cp_wall_mean[upper])) if np.any(upper)
         else math.nan,
-        "downflow_min_w_over_U": float(np.nanmin(np.nanmean(np.array(face_w), axis=0)) / fl.U),
+        "downflow_min_w_over_U": float(np.nanmin(_time_mean(face_w)) / fl.U),
         "horseshoe_separation_x": hs_x,
         "horseshoe_distance_over_D": (fl.xc - fl.R - hs_x) / fl.D if math.isfinite(hs_x) else math.nan,
         "near_bed_min_u_upstream_over_U": float(np.nanmin(hs_mean) / fl.U),
-        "wake_min_u_over_U": float(np.nanmin(np.nanmean(np.array(wake_u), axis=0)) / fl.U),
+        "wake_min_u_over_U": float(np.nanmin(_time_mean(wake_u)) / fl.U),
         "tau_inf_Pa": tau_inf, "tau_inf_log_law_Pa": fl.rho0 * fl.u_star**2,
         "max_shear_amplification": float(amp[k]), "max_shear_angle_deg": angle,
         "max_shear_r_over_D": float(r[k] / fl.D),
@@ -329,7 +337,7 @@ def cylinder_report(run: Path, fl: Flume, t_from: float, out: Path | None = None
                                                                                       cp_wall_mean]))
     if bed_line.size:
         _csv(out / "cp_bed.csv", ["x", "cp"], np.column_stack([first["x"][bed_line, 0],
-                                                               np.nanmean(np.array(cp_bed), axis=0)]))
+                                                               _time_mean(cp_bed)]))
     _csv(out / "bed_shear.csv", ["x", "y", "tau_Pa", "amplification"],
          np.column_stack([xb[:, 0], xb[:, 1], tau, amp]))
     _csv(out / "horseshoe.csv", ["x", "u_near_bed"], np.column_stack([near, hs_mean]))
@@ -369,7 +377,7 @@ def _plots(out, fl, gx, gz, g_mean, z_st, cp_st, first, bed_line, cp_bed, xb, am
     axs[0].set_ylabel("z / h")
     axs[0].set_title("upstream stagnation line")
     if bed_line.size:
-        axs[1].plot((first["x"][bed_line, 0] - fl.xc) / fl.D, np.nanmean(np.array(cp_bed), axis=0), "o-")
+        axs[1].plot((first["x"][bed_line, 0] - fl.xc) / fl.D, _time_mean(cp_bed), "o-")
     axs[1].set_xlabel("x / D")
     axs[1].set_ylabel("C_p")
     axs[1].set_title("bed, upstream centreline")
