@@ -137,6 +137,18 @@ def test_density_rate_against_numpy_reference_with_kinds():
         np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
     assert np.all(out[3] < out[0])  # some neighbours are dry everywhere on this mixture
 
+    # the passes compiled without some of the optional sums (at r^n rho and sig only; at r* all but div r)
+    # give the same rho, sig and wet as the full one, and the support counts the pairs inside 2h
+    support, wet = np.zeros(c.n, np.int64), np.full(c.n, np.nan)
+    for rest in ((), (None, wet, support)):
+        rho_p, sig_p = np.full(c.n, np.nan), np.full(c.n, np.nan)
+        operators.density_rate(c.x, u, mass, rho, rho0, kind, *nlargs(c), H, c.wfac, c.dwfac, rho_p, sig_p,
+                               *rest)
+        np.testing.assert_allclose(rho_p, ref_rho, rtol=1e-12)
+        np.testing.assert_allclose(sig_p, ref_sig, rtol=1e-12, atol=1e-12 * np.abs(ref_sig).max())
+    np.testing.assert_allclose(wet, ref_wet, rtol=1e-12, atol=1e-12 * ref_rho.max())
+    np.testing.assert_array_equal(support, np.bincount(rows, r < 2.0 * H, c.n))
+
 
 # --------------------------------------------------------------- correction matrix, corrected gradient
 
