@@ -149,7 +149,7 @@ def summary(case) -> str:
     from .geometry.scenes import BYTES_PER_PARTICLE
     from .timestep import next_dt
 
-    scene = build_scene(case)
+    scene = build_scene(case, pack=False)
     st = scene.state
     lines = [f"case {case.name} ({case.path}): {case.dim}D {case.geometry.type}",
              f"  dx = {case.discretisation.dx:g} m, h = {case.h:g} m ({case.discretisation.h_factor:g} dx)"]

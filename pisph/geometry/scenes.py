@@ -237,6 +237,11 @@ def check_size(case) -> None:
                         f"{have / 2**30:.1f} GiB; allowed here: dx >= {dx_min:.3g} m (or a smaller domain)")
 
 
-def build_scene(case) -> Scene:
+def build_scene(case, pack: bool = True) -> Scene:
+    """The case's particles at t = 0. ``pack`` False leaves out the packing of the water round a flume's
+    cylinder, which moves particles but adds none: ``pisph check`` counts and estimates without it (the
+    packing of the paper's 1.1 M-particle flume takes two minutes on one core)."""
     check_size(case)
+    if case.geometry.type == "flume":
+        return flume(case, pack)
     return BUILDERS[case.geometry.type](case)

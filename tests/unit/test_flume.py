@@ -67,6 +67,20 @@ def test_cylinder_particles_lie_on_the_curved_surface():
     assert np.linalg.norm(x[d] - x[st.parent_gid[d]], axis=1).max() <= 2 * math.sqrt(3) * dx + 1e-9
 
 
+def test_check_counts_the_run_scene_without_packing_it():
+    """``pisph check`` builds the flume without the packing round the pile (two minutes for the paper's
+    flume): the same particles, kinds and parents as the run's scene; only the water's positions differ,
+    and they do (the packing does move it, or this test would prove nothing)."""
+    case = flume_case()
+    packed, plain = build_scene(case).state, build_scene(case, pack=False).state
+    assert packed.n == plain.n
+    np.testing.assert_array_equal(packed.kind, plain.kind)
+    np.testing.assert_array_equal(packed.parent_gid, plain.parent_gid)
+    water = packed.kind == kinds.FLUID
+    np.testing.assert_array_equal(packed.x[~water], plain.x[~water])
+    assert np.abs(packed.x[water] - plain.x[water]).max() > 0.1 * 0.04
+
+
 def test_buffers_and_erodible_bed():
     case = flume_case(erodible_radius=0.3)
     st = build_scene(case).state
