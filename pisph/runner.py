@@ -127,7 +127,7 @@ class Simulation:
         rank-count tests); ``mpi_comm`` runs it on a sub-communicator instead of COMM_WORLD."""
         self.case = case
         out = Path(case.output.dir)
-        scene = build_scene(case)
+        scene = build_scene(case, pack=restart is None)  # a restart takes the particles from its checkpoint
         self.scene = scene
         dec = case.decomposition
         if parallel:

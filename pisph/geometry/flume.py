@@ -19,6 +19,10 @@ from .lattice import CLOSED, OPEN_HI, PERIODIC, Walls, box_walls, grid
 #: gaps and overlaps of up to a spacing at the wall, the foot of the pile starts 10 % too light or 1 %
 #: too dense, and the first step blows a 0.2 m/s jet out of it
 RINGS = 2
+#: the packing moves the water only this many spacings round the pile: its sweeps spread the seam's
+#: disorder to ~16 dx from the face and move the water beyond by under 0.01 dx (roulund2005_coarse), and
+#: over the whole of the paper's flume they took two minutes before every run
+PACK_REACH = 24
 
 
 def wall_height(case) -> float:
@@ -192,7 +196,8 @@ def build(case, pack: bool = True):
     if "cylinder_x" in info and pack:  # even out the water where rings meet lattice, then re-apply u and p
         from .packing import pack
 
-        info["packing_max_shift_dx"] = pack(st, dx, case.h, case.scheme.free_surface_threshold)
+        near = np.hypot(st.x[:, 0] - xc, st.x[:, 1] - yc) < R + PACK_REACH * dx
+        info["packing_max_shift_dx"] = pack(st, dx, case.h, case.scheme.free_surface_threshold, near=near)
         fl = np.flatnonzero(st.kind == kinds.FLUID)
         st.p[fl] = rho0 * abs(g) * np.maximum(lay.depth - st.x[fl, -1], 0.0)
         if gp["initial_velocity"] == "profile":

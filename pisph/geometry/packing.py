@@ -16,13 +16,20 @@ from ..scheme import lattice_sum
 SWEEPS = 40
 
 
-def pack(st, dx: float, h: float, threshold: float, sweeps: int = SWEEPS) -> float:
+def pack(st, dx: float, h: float, threshold: float, sweeps: int = SWEEPS,
+         near: np.ndarray | None = None) -> float:
     """Move the fluid particles of ``st`` (owned = all, before the run) to a more even distribution;
-    returns the largest displacement, in dx."""
+    returns the largest displacement, in dx. ``near`` (a mask, default everything): only its fluid
+    particles move; their neighbours are sought among the particles in its bounding box widened by 2h and
+    the most the sweeps can move a particle (``sweeps * shifting.MAX_SHIFT`` dx), not in the whole scene."""
     dim = st.dim
     wfac, dwfac = factors(dim, h)
-    rows = np.flatnonzero(st.kind == kinds.FLUID)
-    cand = np.flatnonzero(~kinds.mask(st.kind, kinds.ASLEEP))
+    near = np.ones(st.n, np.bool_) if near is None else near
+    if not np.any(near & (st.kind == kinds.FLUID)):
+        return 0.0
+    reach = 2.0 * h + sweeps * shifting.MAX_SHIFT * dx
+    rows = np.flatnonzero((st.kind == kinds.FLUID) & near)
+    cand = np.flatnonzero(~kinds.mask(st.kind, kinds.ASLEEP) & _within(st.x, near, reach))
     x0 = st.x[rows].copy()
     ones = np.ones_like(st.x)
     rho_full = st.rho0 * lattice_sum(dim, h / dx)
@@ -42,3 +49,9 @@ def pack(st, dx: float, h: float, threshold: float, sweeps: int = SWEEPS) -> flo
         st.x[rows] += dr[rows]
     st.rho[:] = st.rho0
     return float(np.linalg.norm(st.x[rows] - x0, axis=1).max(initial=0.0) / dx)
+
+
+def _within(x: np.ndarray, near: np.ndarray, reach: float) -> np.ndarray:
+    """The particles inside the bounding box of ``near``'s widened by ``reach`` on every side."""
+    lo, hi = x[near].min(axis=0) - reach, x[near].max(axis=0) + reach
+    return np.all((x >= lo) & (x <= hi), axis=1)
