@@ -26,7 +26,7 @@ def density_rate(x, u, mass, rho, rho0, kind, query, offsets, indices, h, wfac, 
     ``support_out``: the number of neighbours inside the kernel support, self included, which sizes the
     PPE rows at these positions (``ppe.assemble``) without a pass of its own. The last three are optional:
     numba compiles the pass without the sums of those left out (None), as at r^n, which needs rho and sig
-    only (a fifth of the pass).
+    only (a quarter of the pass's time saved on the 58k tank).
     """
     dim = x.shape[1]
     h_inv = 1.0 / h

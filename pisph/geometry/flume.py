@@ -20,8 +20,8 @@ from .lattice import CLOSED, OPEN_HI, PERIODIC, Walls, box_walls, grid
 #: too dense, and the first step blows a 0.2 m/s jet out of it
 RINGS = 2
 #: the packing moves the water only this many spacings round the pile: its sweeps spread the seam's
-#: disorder to ~16 dx from the face and move the water beyond by under 0.01 dx (roulund2005_coarse), and
-#: over the whole of the paper's flume they took two minutes before every run
+#: disorder to ~16 dx from the face and moved the water beyond by under 0.003 dx (roulund2005_coarse)
+#: when they ran over the whole flume, which for the paper's took 110 s before every run (now 21 s)
 PACK_REACH = 24
 
 

@@ -240,7 +240,7 @@ def check_size(case) -> None:
 def build_scene(case, pack: bool = True) -> Scene:
     """The case's particles at t = 0. ``pack`` False leaves out the packing of the water round a flume's
     cylinder, which moves particles but adds none: ``pisph check`` counts and estimates without it (the
-    packing of the paper's 1.1 M-particle flume takes two minutes on one core)."""
+    packing of the paper's 1.1 M-particle flume takes 20 s on one core)."""
     check_size(case)
     if case.geometry.type == "flume":
         return flume(case, pack)
