@@ -25,10 +25,10 @@ def pack(st, dx: float, h: float, threshold: float, sweeps: int = SWEEPS,
     dim = st.dim
     wfac, dwfac = factors(dim, h)
     near = np.ones(st.n, np.bool_) if near is None else near
-    if not np.any(near & (st.kind == kinds.FLUID)):
+    rows = np.flatnonzero((st.kind == kinds.FLUID) & near)
+    if rows.size == 0:
         return 0.0
     reach = 2.0 * h + sweeps * shifting.MAX_SHIFT * dx
-    rows = np.flatnonzero((st.kind == kinds.FLUID) & near)
     cand = np.flatnonzero(~kinds.mask(st.kind, kinds.ASLEEP) & _within(st.x, near, reach))
     x0 = st.x[rows].copy()
     ones = np.ones_like(st.x)

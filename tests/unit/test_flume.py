@@ -68,7 +68,7 @@ def test_cylinder_particles_lie_on_the_curved_surface():
 
 
 def test_check_counts_the_run_scene_without_packing_it():
-    """``pisph check`` builds the flume without the packing round the pile (two minutes for the paper's
+    """``pisph check`` builds the flume without the packing round the pile (20 s for the paper's
     flume): the same particles, kinds and parents as the run's scene; only the water's positions differ,
     and they do (the packing does move it, or this test would prove nothing)."""
     case = flume_case()
