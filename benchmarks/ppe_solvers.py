@@ -88,7 +88,12 @@ SETS = {
                    ([], 10, 3), (["discretisation.dx=0.1"], 3, 1)),
     "channel_3d_coarse": ("cases/roulund2005_coarse.toml", ["discretisation.dx=0.075"], 0.0, 30,
                           ([], 10, 3), None),
+    # the paper's flume at dx = 0.03 m (279 000 unknowns, past AUTO_AMG_FROM_3D): where BoomerAMG runs.
+    # Not among the default sets (about ten minutes): --sets flume_3d_fine
+    "flume_3d_fine": ("cases/roulund2005_fixed_bed.toml", ["discretisation.dx=0.03"], 0.0, 2,
+                      ([], 3, 1), None),
 }
+DEFAULT_SETS = ("dam_break_2d", "channel_3d", "channel_3d_coarse")
 QUICK_T_CAPTURE, QUICK_STEPS = 0.05, 2
 
 
@@ -99,6 +104,11 @@ def pc_sets(dim: int) -> dict[str, dict[str, str]]:
     return {
         "boomeramg defaults": dict(amg),
         "boomeramg tuned": {**amg, **BOOMERAMG_TUNED, **strong},  # what the code sets (linalg.py)
+        # the tuned set with PETSc's default smoother, hybrid symmetric SOR/Jacobi (the code's until
+        # 2026-12-21, when l1-Gauss-Seidel halved the solve)
+        "boomeramg hybrid ssor": {**amg, **BOOMERAMG_TUNED, **strong,
+                                  "pc_hypre_boomeramg_relax_type_down": "symmetric-SOR/Jacobi",
+                                  "pc_hypre_boomeramg_relax_type_up": "symmetric-SOR/Jacobi"},
         "boomeramg lean": {**amg, "pc_hypre_boomeramg_coarsen_type": "PMIS",
                            "pc_hypre_boomeramg_interp_type": "ext+i", "pc_hypre_boomeramg_P_max": "2",
                            "pc_hypre_boomeramg_agg_nl": "2", "pc_hypre_boomeramg_strong_threshold":
@@ -256,14 +266,16 @@ def _cap(ksp: str, bcgs: dict | None) -> int:
     return min(MAX_IT, 10 * bcgs["iterations"] + 20) if bcgs and bcgs["reason"] > 0 else 200
 
 
-def grid(cap: dict, n_grid: int, rtols: tuple[float, ...], cold_rtol: float) -> tuple[list[dict], list[dict]]:
+def grid(cap: dict, n_grid: int, rtols: tuple[float, ...], cold_rtol: float, only_pcs: tuple[str, ...] = (),
+         ksps: tuple[str, ...] = KSPS) -> tuple[list[dict], list[dict]]:
     """Every (KSP, PC, rtol) on the first ``n_grid`` matrices, warm-started, and every (KSP, PC) from a zero
     guess at ``cold_rtol``; the matrices in the outer loop so that each combination's samples lie minutes
-    apart (this machine's speed drifts). Returns the rows of both."""
+    apart (this machine's speed drifts). ``only_pcs``: these preconditioners of ``pc_sets`` (all if empty).
+    Returns the rows of both."""
     seq = cap["seq"][:n_grid]
     atol = cap["solver_cfg"].atol
     mats = [_mat(r) for r in seq]
-    pcs = pc_sets(cap["dim"])
+    pcs = {k: v for k, v in pc_sets(cap["dim"]).items() if not only_pcs or k in only_pcs}
     for opts in pcs.values():  # library start-up (hypre's first call) stays out of the figures
         solve_once(mats[0], seq[0], "bcgs", opts, 1e-2, atol, 5)
     runs: dict[tuple, list[dict]] = {}
@@ -272,7 +284,7 @@ def grid(cap: dict, n_grid: int, rtols: tuple[float, ...], cold_rtol: float) -> 
     for A, rec in zip(mats, seq, strict=True):
         for pc, opts in pcs.items():
             bcgs: dict[tuple, dict] = {}  # this matrix's BiCGStab runs: CG's cap
-            for ksp in KSPS:
+            for ksp in ksps:
                 for cold, rtol in tasks:
                     if (pc, ksp, cold) in failed and rtol <= failed[(pc, ksp, cold)]:
                         continue
@@ -284,7 +296,7 @@ def grid(cap: dict, n_grid: int, rtols: tuple[float, ...], cold_rtol: float) -> 
                         failed[(pc, ksp, cold)] = max(rtol, failed.get((pc, ksp, cold), 0.0))
     rows, cold_rows = [], []
     for pc, opts in pcs.items():
-        for ksp in KSPS:
+        for ksp in ksps:
             for cold, rtol in tasks:
                 row = {"ksp": ksp, "pc": pc, "rtol": rtol, "options": opts,
                        "start": "zero" if cold else "warm"}
@@ -641,15 +653,27 @@ def _clean(obj):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="coarse, few steps: a smoke test of the script")
-    ap.add_argument("--sets", default=None, help=f"comma-separated matrix sets, of {', '.join(SETS)}")
+    ap.add_argument("--sets", default=None, help=f"comma-separated matrix sets, of {', '.join(SETS)} "
+                    f"(default: {', '.join(DEFAULT_SETS)})")
+    ap.add_argument("--pcs", default=None, help="comma-separated preconditioners of the grid, of "
+                    f"{', '.join(pc_sets(3))} (default: all)")
+    ap.add_argument("--ksps", default=",".join(KSPS), help="comma-separated KSPs of the grid, of "
+                    f"{', '.join(KSPS)} (default: all)")
     ap.add_argument("--no-physics", action="store_true", help="skip the tolerance-vs-physics runs")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     a = ap.parse_args()
-    names = a.sets.split(",") if a.sets else [n for n, s in SETS.items() if not a.quick or s[5] is not None]
+    names = (a.sets.split(",") if a.sets else
+             [n for n in DEFAULT_SETS if not a.quick or SETS[n][5] is not None])
     for n in names:
         if n not in SETS or (a.quick and SETS[n][5] is None):
             ap.error(f"matrix set {n!r}: not one of {', '.join(SETS)}" if n not in SETS else
                      f"matrix set {n!r} has no --quick variant")
+    only_pcs = tuple(a.pcs.split(",")) if a.pcs else ()
+    ksps = tuple(a.ksps.split(","))
+    for what, given, allowed in (("--pcs", only_pcs, tuple(pc_sets(3))), ("--ksps", ksps, KSPS)):
+        bad = [v for v in given if v not in allowed]
+        if bad:
+            ap.error(f"{what}: {', '.join(map(repr, bad))} not among {', '.join(allowed)}")
     import numba
 
     meta = {"machine": platform.node(), "python": platform.python_version(),
@@ -670,7 +694,7 @@ def main() -> None:
               f"of {len(cap['seq'])} solves", flush=True)
         ksp, pc, rtol = default_combo(cap)
         rtols = tuple(sorted({1e-4, 1e-6, 1e-8, rtol}, reverse=True))
-        rows, cold = grid(cap, n_grid, rtols, rtol)
+        rows, cold = grid(cap, n_grid, rtols, rtol, only_pcs, ksps)
         dflt = next((r for r in rows if (r["ksp"], r["pc"], r["rtol"]) == (ksp, pc, rtol)), None)
         best = fastest(rows, rtol)
         code = code_default(cap, n_grid)

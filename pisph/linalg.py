@@ -17,12 +17,20 @@ from petsc4py import PETSc  # noqa: E402
 
 PREFIX = "ppe_"
 
-#: tuned BoomerAMG settings (DESIGN.md "PETSc"; measured in benchmarks/ppe_solvers.py)
+#: tuned BoomerAMG settings (DESIGN.md "PETSc"; measured in benchmarks/ppe_solvers.py). The smoother is
+#: one forward l1-Gauss-Seidel sweep down and one backward up, not PETSc's default hybrid symmetric
+#: SOR/Jacobi, which sweeps forward and backward at every level both ways: on PPE systems of real runs
+#: BiCGStab takes as many iterations with it and its solve costs half (3D flume, 926 000 unknowns: 5.5 s
+#: against 10.6 s; 279 000: 1.9 s against 3.4 s; 2D dam break, 56 000: 0.11 s against 0.17 s; one core),
+#: and its l1 scaling keeps the hybrid smoother convergent however the rows are split across ranks
+#: (Baker, Falgout, Kolev & Yang 2011, for the nearly symmetric, diagonally dominant matrices a PPE gives).
 BOOMERAMG_TUNED = {
     "pc_hypre_boomeramg_coarsen_type": "HMIS",
     "pc_hypre_boomeramg_interp_type": "ext+i",
     "pc_hypre_boomeramg_P_max": "4",
     "pc_hypre_boomeramg_agg_nl": "1",
+    "pc_hypre_boomeramg_relax_type_down": "l1-Gauss-Seidel",
+    "pc_hypre_boomeramg_relax_type_up": "backward-l1-Gauss-Seidel",
 }
 
 
