@@ -105,16 +105,44 @@ class Domain:
         return np.flatnonzero(bad)
 
 
-def make_domain(lo, hi, periodic, halo: float, weight=None, rebalance_threshold: float = 1.1,
-                rebalance_every: int = 50, mpi_comm=None) -> Domain:
-    """The serial domain on one rank, the MPI one (``decomposition.parallel``) under mpirun.
-    ``weight(state)`` is each owned particle's cost for the load balance; ``mpi_comm`` replaces
-    COMM_WORLD (a sub-communicator)."""
+def _mpi(mpi_comm=None):
+    """The communicator a parallel run uses (COMM_WORLD or ``mpi_comm``), None on one rank."""
     from .comm import world
 
     comm, mpi = world()
     if mpi_comm is not None:
         mpi = mpi_comm if mpi_comm.size > 1 else None
+    return comm, mpi
+
+
+def build_on_root(build, without_particles, parallel: bool = True, mpi_comm=None):
+    """``build()`` on rank 0 only, ``without_particles(result)`` on the others (its particle state empty,
+    all else the same), or its exception on every rank. The first ``setup`` of the MPI domain then sends
+    each rank its share. Built on every rank, a scene cost each rank its whole size at start-up: the
+    paper's 1.1 M-particle flume peaks at 0.65 GB a process, 20 GB on a node of 32 ranks, and the
+    5.9 M-particle convergence run would need about 100 GB there."""
+    _, mpi = _mpi(mpi_comm)
+    if not parallel or mpi is None:
+        return build()
+    result = shell = err = None
+    if mpi.rank == 0:
+        try:
+            result = build()
+            shell = without_particles(result)
+        except Exception as e:  # noqa: BLE001 - re-raised on every rank below
+            err = e
+    shell, err = mpi.bcast((shell, err), root=0)
+    if err is not None:
+        raise err
+    return result if mpi.rank == 0 else shell
+
+
+def make_domain(lo, hi, periodic, halo: float, weight=None, rebalance_threshold: float = 1.1,
+                rebalance_every: int = 50, mpi_comm=None) -> Domain:
+    """The serial domain on one rank, the MPI one (``decomposition.parallel``) under mpirun.
+    ``weight(state)`` is each owned particle's cost for the load balance; ``mpi_comm`` replaces
+    COMM_WORLD (a sub-communicator)."""
+    comm, mpi = _mpi(mpi_comm)
     if mpi is None:
         return Domain(lo, hi, periodic, halo, comm)
     from .parallel import ParallelDomain

@@ -1,8 +1,9 @@
 """The MPI domain: weighted recursive coordinate bisection, migration and ghost halos over mpi4py.
 
 Imported only when ``comm.world()`` found more than one rank. Every rank starts from the same global
-particle set (the scene or a checkpoint) and keeps its share at the first ``setup``; from then on a
-particle belongs to the rank whose RCB box holds it. A ghost is a copy of a particle of some rank
+particle set (a checkpoint), or rank 0 alone holds it (a scene, ``domain.build_on_root``), and each rank
+takes its share at the first ``setup``; from then on a particle belongs to the rank whose RCB box holds
+it. A ghost is a copy of a particle of some rank
 (periodic images included, possibly of the rank's own particles) that lies within ``halo`` of this
 rank's box. All traffic is one ``Alltoallv`` of packed float64 buffers per exchange (integer fields up
 to 2^53 travel exactly).
@@ -16,6 +17,7 @@ import time
 
 import numpy as np
 from mpi4py import MPI
+from mpi4py.util import dtlib
 
 from .domain import Domain
 
@@ -92,11 +94,28 @@ class ParallelDomain(Domain):
         return np.asarray(self.allgather(int(state.n_owned)))
 
     def _take_share(self, state) -> None:
-        """Every rank holds the same global state: keep the r-th contiguous slice as a start."""
-        n = state.n_owned
-        a, b = n * self.rank // self.size, n * (self.rank + 1) // self.size
-        for name, arr in state.arrays().items():
-            setattr(state, name, arr[a:b].copy())
+        """Keep the r-th contiguous slice of the global state as a start. Either every rank holds that state
+        (a checkpoint), or rank 0 alone does (a scene from ``build_on_root``) and sends each rank its slice,
+        one ``Scatterv`` per field: the same slices either way, so the run does not depend on which."""
+        held = np.asarray(self.allgather(int(state.n_owned)))
+        n = int(held[0])
+        if np.any(held[1:] != 0) and np.any(held != n):
+            raise RuntimeError(f"ranks start from different particle sets ({held.tolist()} particles): every "
+                               "rank must hold the same global state, or rank 0 alone")
+        bounds = [n * r // self.size for r in range(self.size + 1)]
+        a, b = bounds[self.rank], bounds[self.rank + 1]
+        if np.all(held == n):
+            for name, arr in state.arrays().items():
+                setattr(state, name, arr[a:b].copy())
+        else:
+            counts = np.diff(bounds)
+            for name, arr in state.arrays().items():
+                row = int(np.prod(arr.shape[1:], dtype=np.int64))
+                mine = np.empty((b - a,) + arr.shape[1:], arr.dtype)
+                send = [np.ascontiguousarray(arr), counts * row, np.asarray(bounds[:-1]) * row,
+                        dtlib.from_numpy_dtype(arr.dtype)] if self.rank == 0 else None
+                self.mpi_comm.Scatterv(send, mine, root=0)
+                setattr(state, name, mine)
         state.n_owned = b - a
 
     def _maybe_rebalance(self, state) -> None:

@@ -2,10 +2,12 @@
 
 The estimate: the case's particle count (the scene builder's), its step count (t_end over the start's
 dt, plus 30 % as the flow speeds up), and the cost of a particle-step on one rank measured here
-(``COST_PER_RANK``: the coarse flume cases on 2 ranks, 3D, and the dam break, 2D), at an assumed parallel
-efficiency of 80 % on one node and 60 % across nodes. Memory: ``BYTES_PER_PARTICLE`` plus a rank's
-Python/PETSc footprint. A request under the estimate is allowed (the job checkpoints at the limit and
-requeues itself) but warned about; an impossible one is refused."""
+(``COST_PER_RANK``: the coarse flume cases on 2 ranks, 3D, and the dam break, 2D; ``COST_PER_RANK_AMG_3D``
+where the PPE goes to BoomerAMG, measured on the paper's flume), at an assumed parallel efficiency of 80 %
+on one node and 60 % across nodes. Memory: ``BYTES_PER_PARTICLE`` plus a rank's Python/PETSc footprint,
+plus on rank 0's node the whole scene, which that rank builds and hands out at start-up. A request under
+the estimate is allowed (the job checkpoints at the limit and requeues itself) but warned about; an
+impossible one is refused."""
 
 from __future__ import annotations
 
@@ -17,6 +19,13 @@ from dataclasses import dataclass
 #: particle-steps per second and rank, measured: roulund2005_coarse (48 270 particles, 2 ranks) 0.065 M,
 #: cylinder_scour_demo 0.09 M; dam_break_2d (serial, 2 threads) 0.25 M
 COST_PER_RANK = {2: 2.0e5, 3: 6.5e4}
+#: 3D cases whose PPE goes to BoomerAMG (``linalg.AUTO_AMG_FROM_3D`` unknowns or more, or pc_type "hypre")
+#: cost twice as much a particle-step: the paper's roulund2005_fixed_bed (1.11 M particles) on 2 ranks,
+#: 2026-12-21: 0.063 M particle-steps/s, the hierarchy built at every step (the unknowns change)
+COST_PER_RANK_AMG_3D = 3.2e4
+#: what a scene costs the rank that builds it (``decomposition.build_on_root``), at start-up: 0.61 GB for
+#: the 1.11 M particles of roulund2005_fixed_bed with its packing
+BUILD_BYTES_PER_PARTICLE = 600
 RANK_OVERHEAD_BYTES = 350 * 2**20  # an idle rank: Python, numba, mpi4py, petsc4py
 MIN_PARTICLES_PER_RANK = 500  # below this a rank's halo is larger than what it owns
 LAUNCHERS = ("srun", "mpirun")
@@ -81,9 +90,24 @@ def estimate(case, req: Request) -> Estimate:
     dt = next_dt(case.time, case.discretisation.dx, case.h, vel, case.physics.nu, acc, 0.0, acc)
     steps = int(math.ceil(1.3 * case.time.t_end / dt))
     eff = 1.0 if req.ranks == 1 else (0.8 if req.nodes == 1 else 0.6)
-    wall = st.n * steps / (COST_PER_RANK[case.dim] * req.ranks * eff)
-    mem = st.n * BYTES_PER_PARTICLE[case.dim] / req.nodes + req.ntasks_per_node * RANK_OVERHEAD_BYTES
+    rate = COST_PER_RANK_AMG_3D if _takes_amg(case, st) else COST_PER_RANK[case.dim]
+    wall = st.n * steps / (rate * req.ranks * eff)
+    mem = (st.n * (BYTES_PER_PARTICLE[case.dim] / req.nodes + BUILD_BYTES_PER_PARTICLE)
+           + req.ntasks_per_node * RANK_OVERHEAD_BYTES)
     return Estimate(st.n, steps, wall, mem)
+
+
+def _takes_amg(case, st) -> bool:
+    """Whether a 3D case's PPE goes to BoomerAMG (``linalg.auto_pc``), by its unknowns at the start."""
+    import numpy as np
+
+    from . import kinds
+    from .linalg import AUTO_AMG_FROM_3D
+
+    if case.dim != 3 or case.solver.pc_type not in ("auto", "hypre"):
+        return False
+    unknowns = int(np.count_nonzero(kinds.mask(st.kind, kinds.MOVING + kinds.SOLID + kinds.BUFFERS)))
+    return case.solver.pc_type == "hypre" or unknowns >= AUTO_AMG_FROM_3D
 
 
 def validate(req: Request) -> None:
@@ -115,6 +139,15 @@ def check(case, req: Request, est: Estimate) -> list[str]:
     return warnings
 
 
+def _options_given(case, req: Request, name: str) -> str:
+    """The optional ``pisph job`` arguments that shaped a script, for its header: the command rewrites it."""
+    given = [("--partition", req.partition), ("--account", req.account),
+             ("--mem-per-node", None if req.mem_per_node_gb is None else f"{req.mem_per_node_gb:g}"),
+             ("--launcher", None if req.launcher == "srun" else req.launcher),
+             ("--name", None if name == case.name else name)]
+    return "".join(f" {flag} {shlex.quote(v)}" for flag, v in given if v is not None)
+
+
 def render(case_path: str, case, req: Request, est: Estimate, overrides=(), name: str | None = None,
            quick: bool = False) -> str:
     name = name or case.name
@@ -135,7 +168,8 @@ def render(case_path: str, case, req: Request, est: Estimate, overrides=(), name
     lines += ["#SBATCH --signal=B:USR1@300", "#SBATCH --requeue",
               f"# {case.description or case.name}",
               f"# Written by: pisph job {case_path} --nodes {req.nodes} --ntasks-per-node "
-              f"{req.ntasks_per_node} --time {req.time}" + (" --quick" if quick else "")
+              f"{req.ntasks_per_node} --time {req.time}" + _options_given(case, req, name)
+              + (" --quick" if quick else "")
               + (f" {sets}" if sets else ""),
               f"# Estimate: {est.particles} particles, {est.steps} steps, {hms(est.wall_s)} on "
               f"{req.ranks} ranks, {est.mem_per_node_bytes / 2**30:.1f} GiB per node.",

@@ -7,12 +7,12 @@ import math
 import signal
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from decomposition import Domain, make_domain
+from decomposition import Domain, build_on_root, make_domain
 
 from . import kinds
 from .case import Case, dump_case_toml
@@ -75,6 +75,10 @@ def halo_width(case: Case) -> float:
     return max(2 * case.h + SKIN * d.dx, (d.wall_layers - 1) * d.dx * math.sqrt(case.dim) + 0.5 * d.dx)
 
 
+def _without_particles(scene):
+    return replace(scene, state=scene.state.without_particles())
+
+
 def on_root(domain, fn):
     """``fn()`` on rank 0, its result (or its exception) on every rank."""
     result = err = None
@@ -127,7 +131,9 @@ class Simulation:
         rank-count tests); ``mpi_comm`` runs it on a sub-communicator instead of COMM_WORLD."""
         self.case = case
         out = Path(case.output.dir)
-        scene = build_scene(case, pack=restart is None)  # a restart takes the particles from its checkpoint
+        # a restart takes the particles from its checkpoint, not from the packing
+        scene = build_on_root(lambda: build_scene(case, pack=restart is None), _without_particles, parallel,
+                              mpi_comm)
         self.scene = scene
         dec = case.decomposition
         if parallel:

@@ -201,9 +201,12 @@ class ISPHStep:
         if self.erosion is not None:
             self.erosion.update_normals(st, self)
         if st.dt <= 0:
-            st.dt = timestep.next_dt(self.case.time, self.dx, self.h, float(np.abs(st.u).max(initial=0)),
-                                     self.case.physics.nu, float(np.linalg.norm(self.accel)), 0.0,
-                                     float(np.linalg.norm(self.accel)))
+            # over every rank: each holds its share by now, and ranks stepping with their own dt would
+            # drift apart in time and stop at different steps
+            umax = self.domain.allreduce(float(np.abs(st.u[: st.n_owned]).max(initial=0)), "max")
+            amax = float(np.linalg.norm(self.accel))
+            st.dt = timestep.next_dt(self.case.time, self.dx, self.h, umax, self.case.physics.nu, amax, 0.0,
+                                     amax)
 
     # -- one step -------------------------------------------------------------------------------
     def step(self, st) -> StepInfo:

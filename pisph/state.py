@@ -86,6 +86,14 @@ class ParticleState:
         for a in self.arrays().values():
             a[:n] = a[:n][order]
 
+    def without_particles(self) -> ParticleState:
+        """The same time, step, extras and tables with no particle: what ranks other than the one that built
+        a scene start from (``decomposition.build_on_root``)."""
+        arrays = {k: v[:0].copy() for k, v in self.arrays().items()}
+        return ParticleState(dim=self.dim, n_owned=0, t=self.t, step=self.step, dt=self.dt,
+                             extra=dict(self.extra), tables={k: v.copy() for k, v in self.tables.items()},
+                             **arrays)
+
     def copy(self) -> ParticleState:
         arrays = {k: v.copy() for k, v in self.arrays().items()}
         return ParticleState(dim=self.dim, n_owned=self.n_owned, t=self.t, step=self.step, dt=self.dt,

@@ -73,3 +73,39 @@ def test_pisph_job_warns_when_the_request_is_short(tmp_path, capsys):
     rc, _ = _job(tmp_path, "--nodes", "1", "--ntasks-per-node", "1", "--time", "00:10:00", "--set",
                  "time.t_end=2000.0")
     assert rc == 0 and "requeue itself" in capsys.readouterr().err
+
+
+def test_the_header_command_writes_the_same_script(tmp_path, capsys):
+    """A script's "Written by" line is the whole command: run again, it gives the same script (the
+    convergence run's script was once rewritten under the base case's name, its --name lost)."""
+    import shlex
+
+    from pisph.cli import main
+
+    first = tmp_path / "a.sbatch"
+    args = ["cases/erosion_channel_2d.toml", "--nodes", "1", "--ntasks-per-node", "2", "--time", "00:30:00",
+            "--partition", "cpu", "--account", "proj 1", "--mem-per-node", "16", "--launcher", "mpirun",
+            "--name", "channel_fine", "--set", "time.t_end=1.0"]
+    assert main(["job", *args, "--output", str(first)]) == 0, capsys.readouterr().err
+    header = next(ln for ln in first.read_text().splitlines() if ln.startswith("# Written by: pisph job "))
+    again = shlex.split(header.removeprefix("# Written by: pisph job "))
+    assert again[again.index("--name") + 1] == "channel_fine"
+    second = tmp_path / "b.sbatch"
+    assert main(["job", *again, "--output", str(second)]) == 0, capsys.readouterr().err
+    assert second.read_text() == first.read_text()
+
+
+def test_a_large_3d_case_is_estimated_at_the_boomeramg_throughput():
+    """The paper's flume goes to BoomerAMG (over linalg.AUTO_AMG_FROM_3D unknowns), which costs twice
+    Jacobi's rate a particle-step; the coarse flume, under it, keeps the Jacobi rate. Rank 0's node also
+    holds the whole scene at start-up."""
+    from pisph import jobs
+    from pisph.case import load_case
+
+    req = jobs.Request(1, 4, "01:00:00")
+    for name, rate in (("roulund2005_fixed_bed", jobs.COST_PER_RANK_AMG_3D),
+                       ("roulund2005_coarse", jobs.COST_PER_RANK[3])):
+        est = jobs.estimate(load_case(f"cases/{name}.toml"), req)
+        assert est.wall_s == pytest.approx(est.particles * est.steps / (rate * 4 * 0.8)), name
+        start_up = est.particles * jobs.BUILD_BYTES_PER_PARTICLE + 4 * jobs.RANK_OVERHEAD_BYTES
+        assert est.mem_per_node_bytes > start_up, name
