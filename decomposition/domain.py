@@ -118,9 +118,10 @@ def _mpi(mpi_comm=None):
 def build_on_root(build, without_particles, parallel: bool = True, mpi_comm=None):
     """``build()`` on rank 0 only, ``without_particles(result)`` on the others (its particle state empty,
     all else the same), or its exception on every rank. The first ``setup`` of the MPI domain then sends
-    each rank its share. Built on every rank, a scene cost each rank its whole size at start-up: the
-    paper's 1.1 M-particle flume peaks at 0.65 GB a process, 20 GB on a node of 32 ranks, and the
-    5.9 M-particle convergence run would need about 100 GB there."""
+    each rank its share. The runner builds scenes and reads checkpoints so. Built on every rank, a scene
+    cost each rank its whole size at start-up: the paper's 1.1 M-particle flume peaks at 0.65 GB a
+    process, 20 GB on a node of 32 ranks, and the 5.9 M-particle convergence run would need about 100 GB
+    there."""
     _, mpi = _mpi(mpi_comm)
     if not parallel or mpi is None:
         return build()

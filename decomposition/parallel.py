@@ -1,7 +1,7 @@
 """The MPI domain: weighted recursive coordinate bisection, migration and ghost halos over mpi4py.
 
 Imported only when ``comm.world()`` found more than one rank. Every rank starts from the same global
-particle set (a checkpoint), or rank 0 alone holds it (a scene, ``domain.build_on_root``), and each rank
+particle set, or rank 0 alone holds it (a scene or a checkpoint, ``domain.build_on_root``), and each rank
 takes its share at the first ``setup``; from then on a particle belongs to the rank whose RCB box holds
 it. A ghost is a copy of a particle of some rank
 (periodic images included, possibly of the rank's own particles) that lies within ``halo`` of this
@@ -94,9 +94,9 @@ class ParallelDomain(Domain):
         return np.asarray(self.allgather(int(state.n_owned)))
 
     def _take_share(self, state) -> None:
-        """Keep the r-th contiguous slice of the global state as a start. Either every rank holds that state
-        (a checkpoint), or rank 0 alone does (a scene from ``build_on_root``) and sends each rank its slice,
-        one ``Scatterv`` per field: the same slices either way, so the run does not depend on which."""
+        """Keep the r-th contiguous slice of the global state as a start. Either every rank holds that state,
+        or rank 0 alone does (a scene or a checkpoint, ``build_on_root``) and sends each rank its slice, one
+        ``Scatterv`` per field: the same slices either way, so the run does not depend on which."""
         held = np.asarray(self.allgather(int(state.n_owned)))
         n = int(held[0])
         if np.any(held[1:] != 0) and np.any(held != n):

@@ -151,7 +151,10 @@ class Simulation:
         self.stepper = ISPHStep(case, self.domain, self.solver)
         if restart is not None:
             src = self.run_dir if restart == "latest" else Path(restart)
-            st, _meta = read_checkpoint(src)
+            # read by rank 0 alone, like the scene: 64 ranks reading the whole file each would move
+            # 64 times its size through the file system
+            st = build_on_root(lambda: read_checkpoint(src)[0], lambda s: s.without_particles(), parallel,
+                               mpi_comm)
             log.info("restart from %s at step %d, t = %.6g s", src, st.step, st.t)
         else:
             st = scene.state

@@ -110,3 +110,29 @@ def test_two_rank_checkpoint_restarts_on_three(tmp):
     assert b.domain.size == 3
     advance(b)
     assert_close(by_gid(MPI_COMM.allgather(owned(b))), want)
+
+
+def test_only_rank_zero_reads_the_checkpoint(tmp, monkeypatch):
+    """A distributed restart reads the file once, on rank 0, which sends the shares (64 ranks reading the
+    whole file each would move 64 times its size through the file system); the run still continues as
+    the uninterrupted one."""
+    import pisph.runner
+
+    a = simulation(tmp / "once")
+    advance(a)
+    ckpt = a.checkpoint()
+    advance(a)
+    want = by_gid(MPI_COMM.allgather(owned(a)))
+    reads = []
+    read = pisph.runner.read_checkpoint
+
+    def counted(src):
+        reads.append(src)
+        return read(src)
+
+    monkeypatch.setattr(pisph.runner, "read_checkpoint", counted)
+    b = simulation(tmp / "once_again", restart=str(ckpt))
+    assert len(reads) == (1 if MPI_COMM.rank == 0 else 0)
+    assert b.state.step == K and MPI_COMM.allreduce(b.state.n_owned) == want["gid"].size
+    advance(b)
+    assert_close(by_gid(MPI_COMM.allgather(owned(b))), want)
