@@ -155,6 +155,7 @@ class Simulation:
             # 64 times its size through the file system
             st = build_on_root(lambda: read_checkpoint(src)[0], lambda s: s.without_particles(), parallel,
                                mpi_comm)
+            scene.state = st  # the scene built for its box and info: its own particles would stay alive
             log.info("restart from %s at step %d, t = %.6g s", src, st.step, st.t)
         else:
             st = scene.state
