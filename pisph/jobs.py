@@ -78,13 +78,12 @@ def hms(sec: float) -> str:
 def estimate(case, req: Request) -> Estimate:
     import numpy as np
 
-    from .geometry.scenes import BUILDERS, BYTES_PER_PARTICLE
+    from .geometry.scenes import BYTES_PER_PARTICLE, build_unchecked
     from .timestep import next_dt
 
-    # the builder without the laptop's memory check (the job runs elsewhere), and without the packing
-    # round a pile, which moves particles but adds none
-    build = BUILDERS[case.geometry.type]
-    st = (build(case, pack=False) if case.geometry.type == "flume" else build(case)).state
+    # without the laptop's memory check (the job runs elsewhere), and without the packing round a pile,
+    # which moves particles but adds none
+    st = build_unchecked(case, pack=False).state
     vel = max(case.time.velocity_scale, float(np.abs(st.u).max(initial=0.0)))
     acc = float(np.linalg.norm(np.asarray(case.physics.gravity) + np.asarray(case.physics.body_force)))
     dt = next_dt(case.time, case.discretisation.dx, case.h, vel, case.physics.nu, acc, 0.0, acc)
@@ -102,12 +101,13 @@ def _takes_amg(case, st) -> bool:
     import numpy as np
 
     from . import kinds
-    from .linalg import AUTO_AMG_FROM_3D
+    from .linalg import auto_pc
 
-    if case.dim != 3 or case.solver.pc_type not in ("auto", "hypre"):
-        return False
-    unknowns = int(np.count_nonzero(kinds.mask(st.kind, kinds.MOVING + kinds.SOLID + kinds.BUFFERS)))
-    return case.solver.pc_type == "hypre" or unknowns >= AUTO_AMG_FROM_3D
+    pc = case.solver.pc_type
+    if pc == "auto":
+        pc = auto_pc(int(np.count_nonzero(kinds.mask(st.kind, kinds.MOVING + kinds.SOLID + kinds.BUFFERS))),
+                     case.dim)
+    return case.dim == 3 and pc == "hypre"
 
 
 def validate(req: Request) -> None:

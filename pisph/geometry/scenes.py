@@ -238,10 +238,16 @@ def check_size(case) -> None:
 
 
 def build_scene(case, pack: bool = True) -> Scene:
-    """The case's particles at t = 0. ``pack`` False leaves out the packing of the water round a flume's
-    cylinder, which moves particles but adds none: ``pisph check`` counts and estimates without it (the
-    packing of the paper's 1.1 M-particle flume takes 20 s on one core)."""
+    """The case's particles at t = 0, after checking that they fit this machine. ``pack`` False leaves out
+    the packing of the water round a flume's cylinder, which moves particles but adds none: ``pisph check``
+    counts and estimates without it (the packing of the paper's 1.1 M-particle flume takes 20 s on one
+    core)."""
     check_size(case)
-    if case.geometry.type == "flume":
+    return build_unchecked(case, pack)
+
+
+def build_unchecked(case, pack: bool = True) -> Scene:
+    """``build_scene`` without the memory check: for a job that runs on another machine."""
+    if case.geometry.type == "flume":  # the only builder that packs
         return flume(case, pack)
     return BUILDERS[case.geometry.type](case)
