@@ -209,6 +209,32 @@ def _row_dot(m, i, e, v0, v1, v2):
     return m[i, e, 0] * v0 + m[i, e, 1] * v1
 
 
+@njit(inline="always", cache=True)
+def _pack_symmetric(m, j, scale, out):
+    """The upper triangle of the symmetric dim x dim matrix m_j, times scale, into out[j]."""
+    if m.shape[1] == 3:
+        out[j, 0] = scale * m[j, 0, 0]
+        out[j, 1] = scale * m[j, 0, 1]
+        out[j, 2] = scale * m[j, 0, 2]
+        out[j, 3] = scale * m[j, 1, 1]
+        out[j, 4] = scale * m[j, 1, 2]
+        out[j, 5] = scale * m[j, 2, 2]
+    else:
+        out[j, 0] = scale * m[j, 0, 0]
+        out[j, 1] = scale * m[j, 0, 1]
+        out[j, 2] = scale * m[j, 1, 1]
+
+
+@njit(inline="always", cache=True)
+def _packed_dot(t, j, v0, v1, v2):
+    """m_j v for the symmetric matrix packed by ``_pack_symmetric`` (v2 and the third entry 0 in 2D)."""
+    if t.shape[1] == 6:
+        return (t[j, 0] * v0 + t[j, 1] * v1 + t[j, 2] * v2,
+                t[j, 1] * v0 + t[j, 3] * v1 + t[j, 4] * v2,
+                t[j, 2] * v0 + t[j, 4] * v1 + t[j, 5] * v2)
+    return t[j, 0] * v0 + t[j, 1] * v1, t[j, 1] * v0 + t[j, 2] * v1, 0.0
+
+
 @njit(parallel=True, cache=True, fastmath=FASTMATH)
 def viscous_sps_accel(x, u, mass, rho, tau, query, offsets, indices, h, dwfac, nu, nu_extra, eta2, use_tau,
                       out):
@@ -226,16 +252,21 @@ def viscous_sps_accel(x, u, mass, rho, tau, query, offsets, indices, h, dwfac, n
     nu_half = np.zeros(x.shape[0])
     if nu_extra.size > 0:
         nu_half[:] = 0.5 * nu_extra
-    tau_rho2 = np.zeros((tau.shape[0] if use_tau else 1, dim, dim))  # tau_j / rho_j^2
+    # tau_j / rho_j^2, its upper triangle packed (xx, xy, xz, yy, yz, zz; 2D: xx, xy, yy): tau is symmetric,
+    # and the pair loop gathers 6 numbers a neighbour instead of 9
+    tau_rho2 = np.zeros((tau.shape[0] if use_tau else 1, 3 * dim - 3))
     if use_tau:
         for j in prange(tau.shape[0]):
-            tau_rho2[j] = tau[j] / (rho[j] * rho[j])
+            _pack_symmetric(tau, j, 1.0 / (rho[j] * rho[j]), tau_rho2)
     for a in prange(query.size):
         i = query[a]
         a0 = a1 = a2 = 0.0
         nu_i = nu + nu_half[i]
         # a laminar run's loop has no stress term at all (and no branch in it: it vectorises)
         if use_tau:
+            # sum_j M_j F_ij (T_j + T_i) r_ij with T = tau / rho^2: T_i leaves the sum,
+            # as T_i sum_j M_j F_ij r_ij
+            s0 = s1 = s2 = 0.0
             for k in range(offsets[a], offsets[a + 1]):
                 j = indices[k]
                 d0, d1, d2 = offset(x, i, j)
@@ -243,13 +274,19 @@ def viscous_sps_accel(x, u, mass, rho, tau, query, offsets, indices, h, dwfac, n
                 r = np.sqrt(r2)
                 c = _morris(mass[j], nu_i + nu_half[j], rho[i] + rho[j], r, r2, h_inv, dwfac, eta2)
                 mf = mass[j] * grad_factor(r, h_inv, dwfac)  # grad_i W_ij = f r_ij
-                a0 += c * (u[i, 0] - u[j, 0]) + mf * (_row_dot(tau_rho2, j, 0, d0, d1, d2)
-                                                      + _row_dot(tau_rho2, i, 0, d0, d1, d2))
-                a1 += c * (u[i, 1] - u[j, 1]) + mf * (_row_dot(tau_rho2, j, 1, d0, d1, d2)
-                                                      + _row_dot(tau_rho2, i, 1, d0, d1, d2))
+                e0, e1, e2 = mf * d0, mf * d1, mf * d2
+                s0 += e0
+                s1 += e1
+                s2 += e2
+                t0, t1, t2 = _packed_dot(tau_rho2, j, e0, e1, e2)
+                a0 += c * (u[i, 0] - u[j, 0]) + t0
+                a1 += c * (u[i, 1] - u[j, 1]) + t1
                 if dim == 3:
-                    a2 += c * (u[i, 2] - u[j, 2]) + mf * (_row_dot(tau_rho2, j, 2, d0, d1, d2)
-                                                          + _row_dot(tau_rho2, i, 2, d0, d1, d2))
+                    a2 += c * (u[i, 2] - u[j, 2]) + t2
+            t0, t1, t2 = _packed_dot(tau_rho2, i, s0, s1, s2)
+            a0 += t0
+            a1 += t1
+            a2 += t2
         else:
             for k in range(offsets[a], offsets[a + 1]):
                 j = indices[k]

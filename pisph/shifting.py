@@ -4,7 +4,7 @@ coefficient of Skillen et al. (2013), D = A h |u| dt (SPEC 8). Off in paper-fait
 import numpy as np
 from numba import njit, prange
 
-from .kernel import offset, outer_acc, w, w_and_grad_factor
+from .kernel import FASTMATH, offset, outer_acc, w, w_and_grad_factor
 from .operators import volumes
 
 TENSILE_R, TENSILE_N = 0.2, 4  # Lind et al. 2012 (Manchester ISPH defaults)
@@ -16,47 +16,58 @@ MAX_SHIFT = 0.1  # cap per step, in units of dx
 MAX_DIFFUSION = 0.5
 
 
-@njit(parallel=True, cache=True)
-def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, coeff, dt, with_layer, dr_out,
-           du_out):
+@njit(parallel=True, cache=True, fastmath=FASTMATH)
+def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, coeff, dt, with_layer,
+           freeze_surface, dr_out, du_out):
+    """dr and du of every row (see ``shift``). At and (``with_layer``) next to the free surface only the
+    tangential part is kept, or nothing with ``freeze_surface`` (the packing before t = 0: the level must
+    not move)."""
     dim = x.shape[1]
     h_inv = 1.0 / h
     r2max = 4.0 * h * h
     w_dx_inv = 1.0 / w(dx, h_inv, wfac)
     vol = volumes(mass, rho)
+    surface = is_fs.astype(np.float64) if with_layer else np.zeros(x.shape[0])
     for a in prange(rows.size):
         i = rows[a]
         # grad C in scalars, grad u in a register tuple (no arrays per particle); their third row and
-        # column stay 0 in 2D
+        # column stay 0 in 2D. No branch in the pair loop (see ``kernel``): the self-pair and the skin's
+        # pairs add exactly 0 (F = 0 at r = 0 and beyond 2h), and surface neighbours are counted
         c0 = c1 = c2 = 0.0
+        m0 = m1 = m2 = 0.0  # the plain grad C = sum_j V_j grad_i W_ij: its direction is the surface normal
         g = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # grad u, row by row
-        near = is_fs[i]
+        n_surface = 0.0
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
             d0, d1, d2 = offset(x, i, j)
             r2 = d0 * d0 + d1 * d1 + d2 * d2
-            if r2 >= r2max or r2 < 1e-24:
-                continue
-            near = near or (with_layer and is_fs[j])
+            n_surface += surface[j] * (r2 < r2max)
             wv, f = w_and_grad_factor(np.sqrt(r2), h_inv, wfac, dwfac)
             vf = vol[j] * f
             cv = vf * (1.0 + TENSILE_R * (wv * w_dx_inv) ** TENSILE_N)  # an integer power: multiplications
             c0 += cv * d0
             c1 += cv * d1
             c2 += cv * d2
+            m0 += vf * d0
+            m1 += vf * d1
+            m2 += vf * d2
             e2 = (u[j, 2] - u[i, 2]) * vf if dim == 3 else 0.0
             g = outer_acc(g, (u[j, 0] - u[i, 0]) * vf, (u[j, 1] - u[i, 1]) * vf, e2, d0, d1, d2)
         umag = u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + (u[i, 2] * u[i, 2] if dim == 3 else 0.0)
         scale = -min(coeff * h * np.sqrt(umag) * dt, MAX_DIFFUSION * h * h)
         r0, r1, r2_ = scale * c0, scale * c1, scale * c2
-        # keep only the tangential part at and (with_layer) next to the surface (normal -grad C): the
-        # truncated support's grad C would otherwise push the layer under the surface down, against the
-        # projection pushing it back, a standing w of ~g dt that the flume's free surface does not survive;
-        # a splashing surface instead needs that layer's normal shift to stay ordered
-        if near:
-            nn = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        # keep only the tangential part at and (with_layer) next to the surface: the truncated support's
+        # grad C would otherwise push the layer under the surface down, against the projection pushing it
+        # back, a standing w of ~g dt that the flume's free surface does not survive; a splashing surface
+        # instead needs that layer's normal shift to stay ordered. The normal is the plain kernel sum's
+        # gradient (Lind et al. 2012): the shift itself is along the tensile-weighted gradient, so projecting
+        # it off its own direction would leave nothing, and the surface would never shift at all
+        if freeze_surface and (is_fs[i] or n_surface > 0.0):
+            r0 = r1 = r2_ = 0.0
+        elif is_fs[i] or n_surface > 0.0:
+            nn = np.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
             if nn > 0:
-                n0, n1, n2 = c0 / nn, c1 / nn, c2 / nn
+                n0, n1, n2 = m0 / nn, m1 / nn, m2 / nn
                 along = r0 * n0 + r1 * n1 + r2_ * n2
                 r0, r1, r2_ = r0 - along * n0, r1 - along * n1, r2_ - along * n2
         mag = np.sqrt(r0 * r0 + r1 * r1 + r2_ * r2_)
@@ -79,6 +90,6 @@ def shift(step, st, fs) -> None:
     du = np.zeros((st.n, st.dim))
     _shift(st.x, st.u, st.mass, st.rho, fs, mv, off, step.nl.indices, step.h, step.wfac, step.dwfac,
            step.dx, step.case.scheme.shifting_coefficient, st.dt,
-           step.case.scheme.shifting_surface_layer == "neighbours", dr, du)
+           step.case.scheme.shifting_surface_layer == "neighbours", False, dr, du)
     st.x[mv] += dr[mv]
     st.u[mv] += du[mv]

@@ -1,7 +1,7 @@
 """Particle packing before t = 0: a few pure Fickian shifting sweeps (no velocity, no time) that even out
 the water particles where a cut lattice meets a curved wall. Walls and buffers stay put; at and next to
-the free surface only the tangential part of the shift is taken (``pisph.shifting``), so the water level
-does not move."""
+the free surface nothing moves (``pisph.shifting``'s ``freeze_surface``), so the water level does not
+move."""
 
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ def pack(st, dx: float, h: float, threshold: float, sweeps: int = SWEEPS,
         du = np.zeros_like(st.x)
         # D = min(A h |u| dt, MAX_DIFFUSION h^2) with |u| dt = h sqrt(dim) >> h: the cap, Lind's A = 0.5
         shifting._shift(st.x, ones, st.mass, st.rho, fs, rows, nl.offsets, nl.indices, h, wfac, dwfac, dx,
-                        1.0, h, True, dr, du)
+                        1.0, h, True, True, dr, du)
         st.x[rows] += dr[rows]
     st.rho[:] = st.rho0
     return float(np.linalg.norm(st.x[rows] - x0, axis=1).max(initial=0.0) / dx)

@@ -463,6 +463,31 @@ def test_sps_term_matches_pressure_form(dim):
     np.testing.assert_allclose(a_sps, a_p, rtol=0, atol=1e-12 * np.abs(a_p).max())
 
 
+
+@pytest.mark.parametrize("dim", DIMS)
+def test_sps_term_with_shear_stresses_matches_the_pair_sum(dim):
+    # a full symmetric stress (off-diagonal entries too, as the SPS and the bed's wall function give): the
+    # loop packs tau's upper triangle and takes tau_i out of the sum, so compare it with the pair sum of
+    # Wang et al. 2018 eq. (11) written out in numpy; a mixed-up entry would be off by the stress's size
+    c = cloud(dim, 0.1)
+    rng = np.random.default_rng(11)
+    a = rng.normal(size=(c.n, dim, dim))
+    tau = a + a.transpose(0, 2, 1)
+    rho = c.rho * rng.uniform(0.97, 1.03, c.n)
+    acc = np.full((c.n, dim), np.nan)
+    operators.viscous_sps_accel(c.x, np.zeros((c.n, dim)), c.mass, rho, tau, *nlargs(c), H, c.dwfac, 0.0,
+                                NO_EXTRA, ETA2, True, acc)
+    q, off, idx = nlargs(c)
+    rows = np.repeat(q, np.diff(off))
+    rij = c.x[rows] - c.x[idx]
+    r = np.linalg.norm(rij, axis=1)
+    f = kernel.dwdr_array(r, H, dim) / np.maximum(r, 1e-300)
+    t = tau[idx] / rho[idx, None, None] ** 2 + tau[rows] / rho[rows, None, None] ** 2
+    pair = c.mass[idx, None] * f[:, None] * np.einsum("kab,kb->ka", t, rij)
+    expect = np.zeros((c.n, dim))
+    np.add.at(expect, rows, pair)
+    np.testing.assert_allclose(acc[q], expect[q], rtol=0, atol=1e-12 * np.abs(expect).max())
+
 def test_rows_only_written():
     # entries of particles that are not rows are left alone (docstring contract)
     c = cloud(2, 0.1)
