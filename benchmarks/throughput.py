@@ -1,15 +1,17 @@
 """Throughput of the serial ISPH step: particle-steps per second and each phase's share of the step.
 
 Cases: the 2D dam break of cases/dam_break_2d.toml at dx = 0.03 m run to t = 0.6 s (the PySPH
-dam_break_2d comparison point of ../shared/PEERS.md), and a 3D hydrostatic tank of about 58 000
-particles for a fixed number of steps. Writes benchmarks/results/throughput.json and throughput.png.
+dam_break_2d comparison point of ../shared/PEERS.md), a 3D hydrostatic tank of about 58 000
+particles for a fixed number of steps, and (not with --quick) the coarse cylinder flume of
+cases/roulund2005_coarse.toml (48 000 particles: SPS, shifting, inlet and outlet) for a few steps.
+Writes benchmarks/results/throughput.json and throughput.png.
 
 Memory: each case also runs a few steps at two sizes in a fresh process, and the peak resident memory
 (VmHWM) of each gives the bytes per particle, total and marginal: (peak_large - peak_small) /
 (N_large - N_small), which leaves out the interpreter, numba's code and the PETSc libraries and is what a
 larger run costs per particle (the neighbour list and the PPE matrix included; target 2 kB in 3D).
 
-    .venv/bin/python benchmarks/throughput.py [--steps-3d 20] [--quick] [--out DIR]
+    .venv/bin/python benchmarks/throughput.py [--steps-3d 20] [--steps-flume 20] [--quick] [--out DIR]
 """
 
 from __future__ import annotations
@@ -118,6 +120,7 @@ def plot(results: list[dict], path: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps-3d", type=int, default=20)
+    ap.add_argument("--steps-flume", type=int, default=20, help="0 leaves the flume out")
     ap.add_argument("--quick", action="store_true", help="coarse, for a smoke test of the script")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="case override for both runs, e.g. --set solver.pc_reuse=1")
@@ -129,6 +132,8 @@ def main() -> None:
     tank = (small if a.quick else large) + a.set
     results = [measure("cases/dam_break_2d.toml", dam + ["time.t_end=0.6"], None),
                measure("cases/hydrostatic_3d.toml", tank, a.steps_3d)]
+    if a.steps_flume > 0 and not a.quick:
+        results.append(measure("cases/roulund2005_coarse.toml", a.set, a.steps_flume))
     if a.quick:
         mem = [memory("cases/hydrostatic_3d.toml", small[:2] + ["geometry.water_depth=0.2"], small, 2)]
     else:

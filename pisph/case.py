@@ -583,7 +583,8 @@ SCHEMA: dict[str, SectionSpec] = {
             KeySpec("shifting_surface_layer", "str", "which particles shift tangentially only: the free-"
                     "surface particles and those with one in their support (neighbours; a standing free "
                     "surface needs it), or the free-surface particles alone (surface; a splashing one needs "
-                    "it: the dam break blows up at t ~ 0.4 s with neighbours)", default="neighbours",
+                    "it: with neighbours the dam break in a 4.5 m tank blows up at t = 0.94 s)",
+                    default="neighbours",
                     choices=("neighbours", "surface")),
             KeySpec("laplacian", "str", "PPE Laplacian: eq. (13) of the paper, or eq. (13) made exact for "
                     "linear fields with the corrected gradient (first-order consistent)", default="eq13",

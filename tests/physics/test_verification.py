@@ -101,7 +101,8 @@ def test_dam_break_front_experiment(koshizuka):
 def test_dam_break_at_the_peer_resolution(tmp_path):
     """The case's own dx = 0.03 m (the PySPH comparison's) runs to t = 0.6 s (T = 2.66) and its front stays
     within 7.5 % of the MPS run (measured 4.4 %) and 15 % of both digitisations of the experiment (12.9 %
-    and 13.4 %). The "neighbours" surface layer of shifting blew this run up at t = 0.41 s."""
+    and 13.4 %). The "neighbours" surface layer of shifting blew this run up at t = 0.41 s while it left that
+    layer unshifted (it runs to 0.6 s since the layer shifts tangentially, 2026-12-21)."""
     T, Z = surge_front("dam_break_2d", tmp_path, quick=False)
     _, rel = front_errors(T, Z, read_curve("koshizuka_oka_1996_mps.csv"), 2.5)
     assert np.max(np.abs(rel)) < 0.075, rel
