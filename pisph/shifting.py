@@ -60,8 +60,8 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
         # grad C would otherwise push the layer under the surface down, against the projection pushing it
         # back, a standing w of ~g dt that the flume's free surface does not survive; a splashing surface
         # instead needs that layer's normal shift to stay ordered. The normal is the plain kernel sum's
-        # gradient (Lind et al. 2012): the shift itself is along the tensile-weighted gradient, so projecting
-        # it off its own direction would leave nothing, and the surface would never shift at all
+        # gradient, not the tensile-weighted one the shift lies along: projected off its own direction the
+        # shift would leave nothing, and the surface would never shift at all (SPEC 8 as written)
         if freeze_surface and (is_fs[i] or n_surface > 0.0):
             r0 = r1 = r2_ = 0.0
         elif is_fs[i] or n_surface > 0.0:
