@@ -45,6 +45,9 @@ def _parser() -> argparse.ArgumentParser:
     post.add_argument("--bed-times", type=_times, default=None, metavar="T1,T2,...",
                       help="times of the bed-elevation maps of a scour run, s (default: a quarter, half, "
                       "three quarters and the end of the run; each the nearest output)")
+    post.add_argument("--slice-heights", type=_heights, default=None, metavar="Z1,Z2,...",
+                      help="heights above the bed of the vorticity and streamline slices, m (default: "
+                      "0.25 m, or mid-depth in water up to 0.3 m deep, and one spacing)")
     job = sub.add_parser("job", help="write a SLURM batch script for a case, its resources checked against "
                          "an estimate of its memory and run time")
     job.add_argument("case", help="TOML case file")
@@ -108,6 +111,16 @@ def _times(text: str) -> list[float]:
     return times
 
 
+def _heights(text: str) -> list[float]:
+    try:
+        heights = [float(z) for z in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected heights in m separated by commas, got {text!r}") from None
+    if not heights or any(not math.isfinite(z) or z <= 0 for z in heights):
+        raise argparse.ArgumentTypeError(f"heights must be finite and > 0, got {text!r}")
+    return heights
+
+
 #: the scour summary's headline, as the table ``pisph post`` prints: (key, label, format)
 SCOUR_TABLE = (("max_scour_m", "max scour depth (3 x 3 mean)", "{:.3f} m"),
                ("max_scour_cell_m", "deepest cell", "{:.3f} m"),
@@ -124,7 +137,7 @@ def _post(args) -> int:
     from .post.flume import report
 
     try:
-        summary = report(args.run_dir, args.t_from, args.bed_times)
+        summary = report(args.run_dir, args.t_from, args.bed_times, args.slice_heights)
     except (FileNotFoundError, ValueError, CaseError) as e:
         _say(f"pisph: error: {e}", file=sys.stderr)
         return 2

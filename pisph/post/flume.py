@@ -230,7 +230,7 @@ def _first_downstream_sign_change(xs: np.ndarray, u: np.ndarray) -> float:
 
 
 def cylinder_report(run: Path, fl: Flume, t_from: float, out: Path | None = None,
-                    moving: bool = False) -> dict:
+                    moving: bool = False, slice_heights: list[float] | None = None) -> dict:
     """The fixed-bed flow round the pile (the paper's Figs. 3-7 and 21) into ``out`` (RUN/post): gauges,
     C_p, the bed shear map, the horseshoe vortex, vorticity slices; over a ``moving`` (erodible) bed the
     same, the bed shear of each lattice column read from whichever interface particle is its surface."""
@@ -342,7 +342,8 @@ def cylinder_report(run: Path, fl: Flume, t_from: float, out: Path | None = None
          np.column_stack([xb[:, 0], xb[:, 1], tau, amp]))
     _csv(out / "horseshoe.csv", ["x", "u_near_bed"], np.column_stack([near, hs_mean]))
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-    _plots(out, fl, gx, gz, g_mean, z_st, cp_st_mean, first, bed_line, cp_bed, xb, amp, files[-1])
+    _plots(out, fl, gx, gz, g_mean, z_st, cp_st_mean, first, bed_line, cp_bed, xb, amp, files[-1],
+           slice_heights or default_slice_heights(fl))
     return summary
 
 
@@ -350,7 +351,7 @@ def _csv(path: Path, cols, data) -> None:
     np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt="%.6g")
 
 
-def _plots(out, fl, gx, gz, g_mean, z_st, cp_st, first, bed_line, cp_bed, xb, amp, last) -> None:
+def _plots(out, fl, gx, gz, g_mean, z_st, cp_st, first, bed_line, cp_bed, xb, amp, last, heights) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -398,23 +399,41 @@ def _plots(out, fl, gx, gz, g_mean, z_st, cp_st, first, bed_line, cp_bed, xb, am
     fig.tight_layout()
     fig.savefig(out / "bed_shear.png", dpi=110)
     plt.close(fig)
-    _slices(out, fl, read_snapshot(last), plt)
+    slices(out, fl, read_snapshot(last), heights, plt)
 
 
-def _slices(out, fl, snap, plt) -> None:
-    """Vorticity and streamlines at mid-depth and next to the bed (the paper's Figs. 6-7)."""
+def default_slice_heights(fl) -> list[float]:
+    """0.25 m above the bed (mid-depth in water 0.3 m deep or shallower) and one spacing above it."""
+    return [0.25, fl.dx] if fl.depth > 0.3 else [0.5 * fl.depth, fl.dx]
+
+
+def check_slice_heights(fl, heights: list[float] | None, run) -> list[float] | None:
+    """Slices inside the water, 0 < z <= depth, or a ValueError naming the option, before any snapshot
+    is read."""
+    bad = [z for z in heights or () if not 0.0 < z <= fl.depth]
+    if bad:
+        raise ValueError(f"{run}: --slice-heights {', '.join(f'{z:g}' for z in bad)} m: allowed are "
+                         f"heights above the bed in (0, {fl.depth:g}] m, the water depth")
+    return heights
+
+
+def slices(out, fl, snap, heights, plt) -> None:
+    """Vorticity and streamlines at the given heights above the bed (the paper's Figs. 6-7), as
+    ``slices.png`` and as data, ``slices.csv``: z, x, y, u, v and the vertical vorticity on a grid of
+    half a spacing, from the snapshot ``snap``."""
     x0, x1 = max(fl.x_in, fl.xc - 2 * fl.D), min(fl.x_out, fl.xc + 4 * fl.D)
     xs = np.arange(x0, x1, 0.5 * fl.dx)
     ys = np.arange(0.5 * fl.dx, fl.width - 0.5 * fl.dx, 0.5 * fl.dx)
     X, Y = np.meshgrid(xs, ys)
-    heights = (0.25, fl.dx) if fl.depth > 0.3 else (0.5 * fl.depth, fl.dx)
     fig, axs = plt.subplots(1, len(heights), figsize=(7 * len(heights), 5))
+    rows = []
     for ax, z in zip(np.atleast_1d(axs), heights, strict=True):
         pts = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, z)])
         uv = interpolate(snap, fl, pts)
         U = uv[:, 0].reshape(X.shape)
         V = uv[:, 1].reshape(X.shape)
         vort = np.gradient(V, xs, axis=1) - np.gradient(U, ys, axis=0)
+        rows.append(np.column_stack([pts[:, 2], pts[:, 0], pts[:, 1], U.ravel(), V.ravel(), vort.ravel()]))
         im = ax.pcolormesh(X, Y, vort, cmap="RdBu_r", shading="auto", vmin=-2 * fl.U / fl.D * 5,
                            vmax=2 * fl.U / fl.D * 5)
         ax.streamplot(xs, ys, np.nan_to_num(U), np.nan_to_num(V), density=1.2, color="k", linewidth=0.5)
@@ -425,6 +444,7 @@ def _slices(out, fl, snap, plt) -> None:
     fig.tight_layout()
     fig.savefig(out / "slices.png", dpi=110)
     plt.close(fig)
+    _csv(out / "slices.csv", ["z", "x", "y", "u", "v", "vorticity_z"], np.vstack(rows))
 
 
 # -- the flume without a cylinder -----------------------------------------------------------------------
@@ -465,11 +485,13 @@ def channel_summary(data: np.ndarray, fl: Flume, t_from: float) -> dict:
     }
 
 
-def report(run, t_from: float | None = None, bed_times: list[float] | None = None) -> dict:
+def report(run, t_from: float | None = None, bed_times: list[float] | None = None,
+           slice_heights: list[float] | None = None) -> dict:
     """``pisph post RUN``: the cylinder report, the channel report for a flume without a cylinder, the
     scour report (and the flow's) for an erodible bed, or the precursor's profile table for a periodic
     open channel. ``t_from``: start of the time averages (default: the second half of the run);
-    ``bed_times``: when to map the bed of a scour run (default: at 1/4, 1/2, 3/4 and the end)."""
+    ``bed_times``: when to map the bed of a scour run (default: at 1/4, 1/2, 3/4 and the end);
+    ``slice_heights``: heights above the bed of the vorticity slices (default: ``default_slice_heights``)."""
     run = Path(run)
     case = load_case(run / "case.toml")
     if t_from is None:
@@ -482,16 +504,19 @@ def report(run, t_from: float | None = None, bed_times: list[float] | None = Non
         raise ValueError(f"{run}: pisph post reports on flume and open_channel runs; this one is geometry "
                          f"type {case.geometry.type!r}")
     fl = flume(case)
+    heights = check_slice_heights(fl, slice_heights, run)
     if case.sediment is not None:  # the scour report, and the flow's beside it in post/flow/
         from .scour import scour_report
 
         flow = None
         if fl.cylinder:
             try:
-                flow = cylinder_report(run, fl, t_from, run / "post" / "flow", moving=True)
+                flow = cylinder_report(run, fl, t_from, run / "post" / "flow", moving=True,
+                                       slice_heights=heights)
             except ValueError as e:  # e.g. a run stopped before t_from: the scour report needs no flow
                 log.warning("no flow report for %s: %s", run, e)
         return scour_report(run, case, flow, bed_times)
-    summary = cylinder_report(run, fl, t_from) if fl.cylinder else channel_report(run, fl, t_from)
+    summary = (cylinder_report(run, fl, t_from, slice_heights=heights) if fl.cylinder
+               else channel_report(run, fl, t_from))
     summary["flume"] = asdict(fl)
     return summary

@@ -126,3 +126,41 @@ def test_bed_maps_at_chosen_times(demo):
     picked = [read_bed(p)[2] for p in pick_maps(maps, [5.2, 1.0, 99.0])]
     assert picked[0] == pytest.approx(5.0, abs=0.26) and picked[1] == pytest.approx(1.0, abs=0.26)
     assert picked[2] == written[-1]
+
+
+def test_slices_at_chosen_heights(demo, tmp_path):
+    """``pisph post --slice-heights``: the slices' data (slices.csv) hold the heights asked for and the
+    snapshot's flow interpolated there; upstream the flow runs at about the depth mean (the log law keeps
+    u(z) within 15 % of it between a third and two thirds of the depth: measured 0.95 and 1.03 U), and the
+    pile's two shear layers carry opposite vorticity, negative on the side y > y_c of a flow along +x
+    (measured -1.0 to -1.5 and +1.0 to +1.2 1/s beside the pile's shoulders, against U/D = 0.51 1/s). A
+    height above the water is refused, naming the option, before any snapshot is read."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pisph.case import load_case
+    from pisph.io.snapshots import read_snapshot
+    from pisph.post.flume import flume, interpolate, report, slices, snapshots
+
+    run, _ = demo
+    fl = flume(load_case(run / "case.toml"))
+    with pytest.raises(ValueError, match=r"--slice-heights 5 m: allowed .* \(0, 0.3\] m"):
+        report(run, slice_heights=[0.1, 5.0])
+    last = read_snapshot(snapshots(run)[-1])
+    slices(tmp_path, fl, last, [0.1, 0.2], plt)
+    assert (tmp_path / "slices.png").stat().st_size > 1000
+    d = np.loadtxt(tmp_path / "slices.csv", delimiter=",", skiprows=1)
+    assert sorted(set(d[:, 0])) == [0.1, 0.2]
+    again = interpolate(last, fl, d[:, :3][:, [1, 2, 0]])
+    np.testing.assert_allclose(d[:, 3:5], again[:, :2], rtol=1e-5, atol=1e-7)
+    ratio = fl.U / fl.D
+    for z in (0.1, 0.2):
+        r = d[d[:, 0] == z]
+        assert 0.85 < np.nanmean(r[r[:, 1] < fl.xc - 1.5 * fl.D, 3]) / fl.U < 1.15
+        beside = np.abs(r[:, 1] - fl.xc) < 0.5 * fl.R
+        off = r[:, 2] - fl.yc
+        upper = r[beside & (off > fl.R) & (off < fl.R + 2 * fl.dx), 5]
+        lower = r[beside & (-off > fl.R) & (-off < fl.R + 2 * fl.dx), 5]
+        assert np.nanmean(upper) < -ratio < ratio < np.nanmean(lower), (z, upper, lower)

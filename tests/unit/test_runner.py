@@ -178,6 +178,17 @@ def test_post_refuses_bad_bed_times(times, capsys):
     assert e.value.code == 2 and "--bed-times" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("heights", ["0.1,x", "0", "-0.2", "inf"])
+def test_post_refuses_bad_slice_heights(heights, capsys):
+    """``pisph post --slice-heights`` takes finite heights > 0 (those above the water are refused once the
+    run's depth is known), or stops with a message saying so (exit 2)."""
+    from pisph.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["post", "runs/none", "--slice-heights", heights])
+    assert e.value.code == 2 and "--slice-heights" in capsys.readouterr().err
+
+
 def test_check_refuses_a_domain_too_large_for_the_sort_key(monkeypatch, capsys):
     """The particles' sort key (``neighbours.visit_keys``) holds a cell of the whole domain and a global id
     in 63 bits: `pisph check` names what overflows before any run starts, instead of the first rebuild
