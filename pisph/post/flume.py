@@ -496,6 +496,9 @@ def report(run, t_from: float | None = None, bed_times: list[float] | None = Non
     case = load_case(run / "case.toml")
     if t_from is None:
         t_from = 0.5 * case.time.t_end
+    pile = case.geometry.type == "flume" and case.dim == 3 and case.geometry.params.get("cylinder_diameter")
+    if slice_heights and not pile:
+        log.warning("--slice-heights: %s has no cylinder, and its report no slices", run)
     if case.geometry.type == "open_channel":
         from .precursor import precursor_report
 
