@@ -101,24 +101,24 @@ def _job(args) -> int:
     return 0
 
 
-def _times(text: str) -> list[float]:
+def _comma_floats(text: str, what: str, unit: str, positive: bool) -> list[float]:
     try:
-        times = [float(t) for t in text.split(",")]
+        values = [float(v) for v in text.split(",")]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected times in s separated by commas, got {text!r}") from None
-    if not times or any(not math.isfinite(t) or t < 0 for t in times):
-        raise argparse.ArgumentTypeError(f"times must be finite and >= 0, got {text!r}")
-    return times
+        raise argparse.ArgumentTypeError(f"expected {what} in {unit} separated by commas, "
+                                         f"got {text!r}") from None
+    if not values or any(not math.isfinite(v) or v < 0 or (positive and v == 0) for v in values):
+        raise argparse.ArgumentTypeError(f"{what} must be finite and {'> 0' if positive else '>= 0'}, "
+                                         f"got {text!r}")
+    return values
+
+
+def _times(text: str) -> list[float]:
+    return _comma_floats(text, "times", "s", positive=False)
 
 
 def _heights(text: str) -> list[float]:
-    try:
-        heights = [float(z) for z in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected heights in m separated by commas, got {text!r}") from None
-    if not heights or any(not math.isfinite(z) or z <= 0 for z in heights):
-        raise argparse.ArgumentTypeError(f"heights must be finite and > 0, got {text!r}")
-    return heights
+    return _comma_floats(text, "heights", "m", positive=True)
 
 
 #: the scour summary's headline, as the table ``pisph post`` prints: (key, label, format)

@@ -79,20 +79,6 @@ def _without_particles(scene):
     return replace(scene, state=scene.state.without_particles())
 
 
-def on_root(domain, fn):
-    """``fn()`` on rank 0, its result (or its exception) on every rank."""
-    result = err = None
-    if domain.rank == 0:
-        try:
-            result = fn()
-        except Exception as e:  # noqa: BLE001 - re-raised on every rank below
-            err = e
-    result, err = domain.allgather((result, err))[0] if domain.size > 1 else (result, err)
-    if err is not None:
-        raise err
-    return result
-
-
 def combine_probes(domain, u, p, wsum):
     """Each rank's Shepard-normalised partial values back to sums, reduced, and renormalised."""
     if domain.size == 1:
@@ -142,7 +128,9 @@ class Simulation:
         else:
             self.domain = Domain(scene.lo, scene.hi, scene.periodic, halo_width(case))
         if restart is None:
-            self.run_dir = on_root(self.domain, lambda: prepare_run_dir(out, overwrite, dump_case_toml(case)))
+            # made on rank 0, its path (or its refusal) on every rank
+            self.run_dir = build_on_root(lambda: prepare_run_dir(out, overwrite, dump_case_toml(case)),
+                                         lambda run_dir: run_dir, parallel, mpi_comm)
         else:
             self.run_dir = out
         setup_logging(self.run_dir, level=log_level, quiet=quiet, rank=self.domain.rank,

@@ -62,9 +62,10 @@ def _shift(x, u, mass, rho, is_fs, rows, offsets, indices, h, wfac, dwfac, dx, c
         # instead needs that layer's normal shift to stay ordered. The normal is the plain kernel sum's
         # gradient, not the tensile-weighted one the shift lies along: projected off its own direction the
         # shift would leave nothing, and the surface would never shift at all (SPEC 8 as written)
-        if freeze_surface and (is_fs[i] or n_surface > 0.0):
+        near = is_fs[i] or n_surface > 0.0
+        if near and freeze_surface:
             r0 = r1 = r2_ = 0.0
-        elif is_fs[i] or n_surface > 0.0:
+        elif near:
             nn = np.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
             if nn > 0:
                 n0, n1, n2 = m0 / nn, m1 / nn, m2 / nn

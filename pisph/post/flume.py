@@ -496,17 +496,19 @@ def report(run, t_from: float | None = None, bed_times: list[float] | None = Non
     case = load_case(run / "case.toml")
     if t_from is None:
         t_from = 0.5 * case.time.t_end
-    pile = case.geometry.type == "flume" and case.dim == 3 and case.geometry.params.get("cylinder_diameter")
-    if slice_heights and not pile:
-        log.warning("--slice-heights: %s has no cylinder, and its report no slices", run)
+    no_slices = "--slice-heights: %s has no cylinder, and its report no slices"
     if case.geometry.type == "open_channel":
         from .precursor import precursor_report
 
+        if slice_heights:
+            log.warning(no_slices, run)
         return precursor_report(run, case, t_from)
     if case.geometry.type != "flume":
         raise ValueError(f"{run}: pisph post reports on flume and open_channel runs; this one is geometry "
                          f"type {case.geometry.type!r}")
     fl = flume(case)
+    if slice_heights and not fl.cylinder:
+        log.warning(no_slices, run)
     heights = check_slice_heights(fl, slice_heights, run)
     if case.sediment is not None:  # the scour report, and the flow's beside it in post/flow/
         from .scour import scour_report
