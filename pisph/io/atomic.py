@@ -59,3 +59,18 @@ def atomic_path(path) -> Iterator[Path]:
 def atomic_write_text(path, text: str) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(text, encoding="utf-8")
+
+
+def atomic_savetxt(path, columns, data) -> None:
+    """A CSV with a header line of ``columns``, written atomically."""
+    import numpy as np
+
+    with atomic_path(path) as tmp:
+        np.savetxt(tmp, data, delimiter=",", header=",".join(columns), comments="", fmt="%.6g")
+
+
+def atomic_savefig(fig, path, **kwargs) -> None:
+    """``fig.savefig`` atomically; the format comes from ``path``'s suffix, not the temporary name's."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format=path.suffix.lstrip("."), **kwargs)

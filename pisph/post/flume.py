@@ -26,6 +26,7 @@ from .. import kinds
 from ..boundaries.openbc import KAPPA, inflow_profile, layout
 from ..case import load_case
 from ..geometry.flume import cylinder_x, cylinder_y
+from ..io.atomic import atomic_savefig, atomic_savetxt, atomic_write_text
 from ..io.snapshots import SNAP_DIR, read_snapshot
 from .interpolate import shepard, water
 
@@ -329,26 +330,22 @@ def cylinder_report(run: Path, fl: Flume, t_from: float, out: Path | None = None
     # the time series: one row per snapshot, u and w of each gauge (named by x and z, cm)
     names = [f"{c}_x{x * 100:.0f}_z{z * 100:g}" for x, z in zip(gpts[:, 0], gpts[:, 2], strict=True)
              for c in ("u", "w")]
-    _csv(out / "gauges_series.csv", ["t", *names],
-         np.column_stack([np.array(times), np.array(series).reshape(len(times), -1)]))
-    _csv(out / "gauges.csv", ["x", "z", "u_mean", "w_mean"],
-         np.column_stack([gpts[:, 0], gpts[:, 2], g_mean[:, 0], g_mean[:, 1]]))
-    _csv(out / "cp_stagnation.csv", ["z", "cp", "cp_wall_particles"], np.column_stack([z_st, cp_st_mean,
-                                                                                      cp_wall_mean]))
+    atomic_savetxt(out / "gauges_series.csv", ["t", *names],
+                   np.column_stack([np.array(times), np.array(series).reshape(len(times), -1)]))
+    atomic_savetxt(out / "gauges.csv", ["x", "z", "u_mean", "w_mean"],
+                   np.column_stack([gpts[:, 0], gpts[:, 2], g_mean[:, 0], g_mean[:, 1]]))
+    atomic_savetxt(out / "cp_stagnation.csv", ["z", "cp", "cp_wall_particles"],
+                   np.column_stack([z_st, cp_st_mean, cp_wall_mean]))
     if bed_line.size:
-        _csv(out / "cp_bed.csv", ["x", "cp"], np.column_stack([first["x"][bed_line, 0],
-                                                               _time_mean(cp_bed)]))
-    _csv(out / "bed_shear.csv", ["x", "y", "tau_Pa", "amplification"],
-         np.column_stack([xb[:, 0], xb[:, 1], tau, amp]))
-    _csv(out / "horseshoe.csv", ["x", "u_near_bed"], np.column_stack([near, hs_mean]))
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        atomic_savetxt(out / "cp_bed.csv", ["x", "cp"],
+                       np.column_stack([first["x"][bed_line, 0], _time_mean(cp_bed)]))
+    atomic_savetxt(out / "bed_shear.csv", ["x", "y", "tau_Pa", "amplification"],
+                   np.column_stack([xb[:, 0], xb[:, 1], tau, amp]))
+    atomic_savetxt(out / "horseshoe.csv", ["x", "u_near_bed"], np.column_stack([near, hs_mean]))
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     _plots(out, fl, gx, gz, g_mean, z_st, cp_st_mean, first, bed_line, cp_bed, xb, amp, files[-1],
            slice_heights or default_slice_heights(fl))
     return summary
-
-
-def _csv(path: Path, cols, data) -> None:
-    np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt="%.6g")
 
 
 def _plots(out, fl, gx, gz, g_mean, z_st, cp_st, first, bed_line, cp_bed, xb, amp, last, heights) -> None:
@@ -369,7 +366,7 @@ def _plots(out, fl, gx, gz, g_mean, z_st, cp_st, first, bed_line, cp_bed, xb, am
         ax.legend(fontsize=7)
     fig.suptitle("time-averaged centreline gauges")
     fig.tight_layout()
-    fig.savefig(out / "gauges.png", dpi=110)
+    atomic_savefig(fig, out / "gauges.png", dpi=110)
     plt.close(fig)
 
     fig, axs = plt.subplots(1, 2, figsize=(11, 4))
@@ -383,7 +380,7 @@ def _plots(out, fl, gx, gz, g_mean, z_st, cp_st, first, bed_line, cp_bed, xb, am
     axs[1].set_ylabel("C_p")
     axs[1].set_title("bed, upstream centreline")
     fig.tight_layout()
-    fig.savefig(out / "cp.png", dpi=110)
+    atomic_savefig(fig, out / "cp.png", dpi=110)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(7, 6))
@@ -397,7 +394,7 @@ def _plots(out, fl, gx, gz, g_mean, z_st, cp_st, first, bed_line, cp_bed, xb, am
     fig.colorbar(sc, label="tau_b / tau_inf")
     ax.set_title("bed shear stress amplification (time-averaged)")
     fig.tight_layout()
-    fig.savefig(out / "bed_shear.png", dpi=110)
+    atomic_savefig(fig, out / "bed_shear.png", dpi=110)
     plt.close(fig)
     slices(out, fl, read_snapshot(last), heights, plt)
 
@@ -442,9 +439,9 @@ def slices(out, fl, snap, heights, plt) -> None:
         ax.set_title(f"z = {z:.3g} m, t = {snap['t']:.2f} s")
         fig.colorbar(im, ax=ax, label="vorticity (1/s)")
     fig.tight_layout()
-    fig.savefig(out / "slices.png", dpi=110)
+    atomic_savefig(fig, out / "slices.png", dpi=110)
     plt.close(fig)
-    _csv(out / "slices.csv", ["z", "x", "y", "u", "v", "vorticity_z"], np.vstack(rows))
+    atomic_savetxt(out / "slices.csv", ["z", "x", "y", "u", "v", "vorticity_z"], np.vstack(rows))
 
 
 # -- the flume without a cylinder -----------------------------------------------------------------------
@@ -454,9 +451,10 @@ def channel_report(run: Path, fl: Flume, t_from: float) -> dict:
     data = np.array([channel_row(read_snapshot(f), fl) for f in snapshots(run, 0.0)])
     out = run / "post"
     out.mkdir(exist_ok=True)
-    _csv(out / "channel.csv", ["t", "u_mean_mid", "level_in", "level_mid", "level_out", "fluid"], data)
+    atomic_savetxt(out / "channel.csv", ["t", "u_mean_mid", "level_in", "level_mid", "level_out", "fluid"],
+                   data)
     summary = channel_summary(data, fl, t_from)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     return summary
 
 

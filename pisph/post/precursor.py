@@ -12,6 +12,7 @@ import numpy as np
 
 from .. import kinds
 from ..boundaries.openbc import KAPPA, log_mean, smooth_z0
+from ..io.atomic import atomic_savetxt, atomic_write_text
 from ..io.snapshots import read_snapshot
 from .flume import snapshots
 
@@ -43,8 +44,7 @@ def precursor_report(run: Path, case, t_from: float) -> dict:
     u_star = math.sqrt(max(gx, 0.0) * depth)
     out = run / "post"
     out.mkdir(exist_ok=True)
-    np.savetxt(out / PROFILE_CSV, np.column_stack([z, u]), delimiter=",", header="z,u", comments="",
-               fmt="%.6g")
+    atomic_savetxt(out / PROFILE_CSV, ["z", "u"], np.column_stack([z, u]))
     mean = float(np.mean(u))
     summary = {"t_from": t_from, "snapshots": n, "depth": depth, "body_force_x": gx, "u_star": u_star,
                "u_mean": mean, "profile_table": str(out / PROFILE_CSV)}
@@ -55,5 +55,5 @@ def precursor_report(run: Path, case, t_from: float) -> dict:
                        bed_shear_body_force_Pa=case.physics.rho0 * gx * depth,
                        bed_shear_wall_function_Pa=case.physics.rho0
                        * (KAPPA * u[0] / math.log(z[0] / z0)) ** 2)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     return summary

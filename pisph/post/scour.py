@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io.atomic import atomic_path, atomic_savefig, atomic_write_text
 from ..sediment.scour import BED_DIR, SCOUR_COLUMNS, SCOUR_CSV, smoothed
 
 #: Wang et al. (2018) Table 1: flow depth h (m), friction velocity u* (m/s), measured and ISPH maximum
@@ -54,7 +55,9 @@ def bed_mesh(axes, z_bed, path: Path) -> None:
     quads = np.stack([i * ny + j, (i + 1) * ny + j, (i + 1) * ny + j + 1, i * ny + j + 1], -1).reshape(-1, 4)
     ok = np.all(np.isfinite(z_bed.ravel()[quads]), axis=1)
     depth = -np.nan_to_num(z_bed).ravel()
-    meshio.write(path, meshio.Mesh(pts, [("quad", quads[ok])], point_data={"scour_depth": depth}))
+    with atomic_path(path) as tmp:  # meshio picks the writer by the suffix, which the temporary name lacks
+        meshio.write(tmp, meshio.Mesh(pts, [("quad", quads[ok])], point_data={"scour_depth": depth}),
+                     file_format=meshio.extension_to_filetypes[path.suffix][0])
 
 
 def scour_report(run: Path, case, flow: dict | None = None, bed_times: list[float] | None = None) -> dict:
@@ -99,7 +102,7 @@ def scour_report(run: Path, case, flow: dict | None = None, bed_times: list[floa
     summary.update(performance(run))
     if flow is not None:
         summary["flow"] = flow
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     _plots(out, s, pick_maps(maps, bed_times), case, summary, maps[-1] if maps else None)
     return summary
 
@@ -173,7 +176,7 @@ def _plots(out: Path, s, pick, case, summary, last) -> None:
     ax.set_ylabel("scour depth (m)")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out / "scour_depth.png", dpi=110)
+    atomic_savefig(fig, out / "scour_depth.png", dpi=110)
     plt.close(fig)
     if not pick or case.dim != 3:
         return
@@ -195,7 +198,7 @@ def _plots(out: Path, s, pick, case, summary, last) -> None:
         ax.set_xlabel("x (m)")
     axs[0].set_ylabel("y (m)")
     fig.colorbar(cs, ax=axs, label="bed elevation (m): < 0 scour, > 0 deposition", shrink=0.8)
-    fig.savefig(out / "bed_map.png", dpi=110)
+    atomic_savefig(fig, out / "bed_map.png", dpi=110)
     plt.close(fig)
     axes, zb, t = read_bed(last)
     X, Y = np.meshgrid(*axes, indexing="ij")
@@ -206,5 +209,5 @@ def _plots(out: Path, s, pick, case, summary, last) -> None:
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
-    fig.savefig(out / "bed_3d.png", dpi=110)
+    atomic_savefig(fig, out / "bed_3d.png", dpi=110)
     plt.close(fig)

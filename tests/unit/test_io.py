@@ -75,6 +75,38 @@ def test_atomic_error_keeps_old_file_and_removes_temp(tmp_path):
     assert temps(tmp_path) == []
 
 
+def test_atomic_csv_figure_and_mesh_take_their_format_from_the_target(tmp_path):
+    """``pisph post``'s products: the temporary name ends in .tmp, so the writer must be told the format
+    (matplotlib and meshio pick it from the suffix); a failed figure leaves the old one in place."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import meshio
+
+    from pisph.io.atomic import atomic_savefig, atomic_savetxt
+    from pisph.post.scour import bed_mesh
+
+    atomic_savetxt(tmp_path / "a.csv", ["x", "y"], np.array([[1.0, 2.0], [3.0, 4.5]]))
+    assert (tmp_path / "a.csv").read_text().splitlines() == ["x,y", "1,2", "3,4.5"]
+    fig, ax = plt.subplots()
+    ax.plot([0, 1])
+    atomic_savefig(fig, tmp_path / "a.png", dpi=20)
+    assert (tmp_path / "a.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    old = (tmp_path / "a.png").read_bytes()
+    with pytest.raises(ValueError, match="not supported"):
+        atomic_savefig(fig, tmp_path / "a.nosuchformat", dpi=20)
+    assert not (tmp_path / "a.nosuchformat").exists()
+    with pytest.raises((AttributeError, ValueError)):  # a failure in the middle of the drawing
+        atomic_savefig(fig, tmp_path / "a.png", dpi=20, bbox_inches="no such box")
+    assert (tmp_path / "a.png").read_bytes() == old
+    plt.close(fig)
+    bed_mesh((np.arange(3.0), np.arange(2.0)), -np.ones((3, 2)), tmp_path / "bed.vtu")
+    mesh = meshio.read(tmp_path / "bed.vtu")
+    assert mesh.points.shape == (6, 3) and np.allclose(mesh.point_data["scour_depth"], 1.0)
+    assert temps(tmp_path) == []
+
+
 # --- run directory and logging --------------------------------------------------------------------
 
 
