@@ -73,6 +73,8 @@ def density_rate(x, u, mass, rho, rho0, kind, query, offsets, indices, h, wfac, 
 
 #: SPEC 3.2: L = I where cond(M_i) > 1e3 (a support that is nearly a line or a plane: a splash, a thin jet)
 COND_MAX = 1e3
+#: SPEC 3.2: L = I where |det M_i| < 1e-3 (DualSPHysics' determinant limit of its first-order extrapolation)
+DET_MIN = 1e-3
 
 
 @njit(inline="always", cache=True)
@@ -107,26 +109,21 @@ def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, 
     vol = np.where(skip, 0.0, volumes(mass, rho))
     for a in prange(query.size):
         i = query[a]
-        m00 = m01 = m02 = m11 = m12 = m22 = 0.0
+        m = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         c0 = c1 = c2 = 0.0
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
             d0, d1, d2 = offset(x, i, j)
             r2 = d0 * d0 + d1 * d1 + d2 * d2
             r = np.sqrt(r2)
-            f = -grad_factor(r, h_inv, dwfac) * vol[j]  # the self-pair adds f r_ij r_ij = 0
-            m00 += f * d0 * d0
-            m01 += f * d0 * d1
-            m02 += f * d0 * d2
-            m11 += f * d1 * d1
-            m12 += f * d1 * d2
-            m22 += f * d2 * d2
+            # the self-pair adds f r_ij r_ij = 0
+            m = moment_matrix_acc(m, -grad_factor(r, h_inv, dwfac) * vol[j], d0, d1, d2)
             if moment_out is not None:
                 aij = ppe_weight(r, r2, mass[j], rho[i], rho[j], h_inv, dwfac, eta2)
                 c0 -= aij * d0
                 c1 -= aij * d1
                 c2 -= aij * d2
-        _store_inverse(out, i, dim, det_min, m00, m01, m02, m11, m12, m22)
+        store_inverse(out, i, dim, det_min, m)
         if moment_out is not None:
             q0, q1, q2 = transposed_product(out, i, c0, c1, c2)
             moment_out[i, 0] = q0
@@ -146,8 +143,17 @@ def transposed_product(lcorr, i, c0, c1, c2):
 
 
 @njit(inline="always", cache=True)
-def _store_inverse(out, i, dim, det_min, m00, m01, m02, m11, m12, m22):
+def moment_matrix_acc(m, f, d0, d1, d2):
+    """m + f r_ij (x) r_ij for the symmetric M of ``correction_matrix`` held as its six sums
+    (xx, xy, xz, yy, yz, zz; in registers, with no array per particle)."""
+    return (m[0] + f * d0 * d0, m[1] + f * d0 * d1, m[2] + f * d0 * d2,
+            m[3] + f * d1 * d1, m[4] + f * d1 * d2, m[5] + f * d2 * d2)
+
+
+@njit(inline="always", cache=True)
+def store_inverse(out, i, dim, det_min, m):
     """out[i] = M^-1 for the symmetric M of six sums (the identity where M is near-singular)."""
+    m00, m01, m02, m11, m12, m22 = m
     m10, m20, m21 = m01, m02, m12
     if dim == 2:
         det = m00 * m11 - m01 * m10

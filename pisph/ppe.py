@@ -11,7 +11,7 @@ from numba import njit, prange
 
 from . import kinds
 from .kernel import FASTMATH, grad_factor, offset
-from .operators import ppe_weight, transposed_product, volumes
+from .operators import DET_MIN, moment_matrix_acc, ppe_weight, store_inverse, transposed_product, volumes
 
 SOURCES = ("density_invariant", "divergence_free", "hs", "hs_ecs")
 
@@ -95,70 +95,108 @@ def first_moments(x, mass, rho, lcorr, rows, qpos, offsets, indices, h, dwfac, e
             out[i, 2] = q2
 
 
+#: list rows per task of the assembly's parallel loop, which holds one weight buffer per task
+ROWS_PER_TASK = 256
+
+
 @njit(parallel=True, cache=True, fastmath=FASTMATH)
-def _rows(x, mass, rho, col, off, fix, rhs_v, rows, qpos, offsets, indices, h, dwfac, eta2,
-          row_start, moment, skip, consistent, raw_ptr, raw_col, raw_val, nnz, b, overflow):
+def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h, dwfac, eta2, moment, skip,
+          det_min, lcorr, raw_ptr, raw_col, raw_val, nnz, b, overflow):
+    """The rows of the list's rows ``query[a]`` that are unknowns (``rowpos[a]`` >= 0, the PPE row), and the
+    correction matrix L of every list row into ``lcorr`` unless it is None (``assemble``); the consistent
+    correction where ``moment`` is not None (numba compiles the pass without what is None).
+    Each row in two loops: the weights a_ij of all its pairs (and L's sums), with no branch, then the
+    columns, which branch on each neighbour's kind. The first loop does not vectorise (LLVM cannot tell
+    its store from the gathers), but kept apart from the branches it runs faster: the row and L together
+    took 12 % less than the rows alone (one loop) plus ``operators.correction_matrix``'s own pass."""
+    dim = x.shape[1]
     h_inv = 1.0 / h
-    r2max = 4.0 * h * h
-    vol = volumes(mass, rho)
-    for r in prange(rows.size):
-        i = rows[r]
-        a = qpos[r]
-        ci = col[i]
-        base = raw_ptr[r]
-        raw_col[base] = ci
-        diag = 0.0
-        bi = rhs_v[r]
-        m = 1
-        top = raw_ptr[r + 1]
-        ns = 0  # entries out of column order (a dummy's column is its parent's), kept from top down
-        last = -1
-        q0 = q1 = q2 = 0.0
-        if consistent:
-            q0, q1 = moment[i, 0], moment[i, 1]
-            if x.shape[1] == 3:
-                q2 = moment[i, 2]
-        for k in range(offsets[a], offsets[a + 1]):
-            j = indices[k]
-            d0, d1, d2 = offset(x, i, j)
-            r2 = d0 * d0 + d1 * d1 + d2 * d2
-            if r2 >= r2max or r2 < 1e-24:
+    # the volumes of L and of the consistent correction: zero for the neighbours in ``skip``
+    # (operators.correction_matrix)
+    vol_l = np.where(skip, 0.0, volumes(mass, rho))
+    longest = 0
+    for a in range(query.size):
+        longest = max(longest, offsets[a + 1] - offsets[a])
+    n_tasks = (query.size + ROWS_PER_TASK - 1) // ROWS_PER_TASK
+    for task in prange(n_tasks):
+        weight = np.empty(longest)
+        for a in range(task * ROWS_PER_TASK, min((task + 1) * ROWS_PER_TASK, query.size)):
+            r = rowpos[a]
+            if r < 0 and lcorr is None:
                 continue
-            rr = np.sqrt(r2)
-            aij = ppe_weight(rr, r2, mass[j], rho[i], rho[j], h_inv, dwfac, eta2)
-            if consistent and not skip[j]:
-                aij -= vol[j] * grad_factor(rr, h_inv, dwfac) * (q0 * d0 + q1 * d1 + q2 * d2)
-            cj = col[j]
-            if cj < 0:
-                bi -= aij * fix[j]
-                diag -= aij
-            elif cj == ci:  # a dummy of i itself: P_j - P_i = off_j
-                bi -= aij * off[j]
+            i = query[a]
+            lo = offsets[a]
+            q0 = q1 = q2 = 0.0
+            if moment is not None:
+                q0, q1 = moment[i, 0], moment[i, 1]
+                if dim == 3:
+                    q2 = moment[i, 2]
+            ml = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            for k in range(lo, offsets[a + 1]):  # the self-pair and the skin's pairs weigh exactly 0
+                j = indices[k]
+                d0, d1, d2 = offset(x, i, j)
+                r2 = d0 * d0 + d1 * d1 + d2 * d2
+                rr = np.sqrt(r2)
+                f = grad_factor(rr, h_inv, dwfac) * vol_l[j]
+                if lcorr is not None:
+                    ml = moment_matrix_acc(ml, -f, d0, d1, d2)
+                aij = ppe_weight(rr, r2, mass[j], rho[i], rho[j], h_inv, dwfac, eta2)
+                if moment is not None:
+                    aij -= f * (q0 * d0 + q1 * d1 + q2 * d2)
+                weight[k - lo] = aij
+            if lcorr is not None:
+                store_inverse(lcorr, i, dim, det_min, ml)
+            if r >= 0:
+                _columns(col, off, fix, rhs_v[r], i, indices, lo, offsets[a + 1], weight, raw_ptr[r],
+                         raw_ptr[r + 1], raw_col, raw_val, nnz, b, r, overflow)
+
+
+@njit(inline="always", cache=True)
+def _columns(col, off, fix, bi, i, indices, lo, hi, weight, base, top, raw_col, raw_val, nnz, b, r, overflow):
+    """Row r of the matrix from the weights of row i's pairs: a Dirichlet neighbour's value goes to b, a
+    dummy's column is its parent's (its offset to b), the rest are entries, kept in column order."""
+    ci = col[i]
+    raw_col[base] = ci
+    diag = 0.0
+    m = 1
+    ns = 0  # entries out of column order (a dummy's column is its parent's), kept from top down
+    last = -1
+    for k in range(lo, hi):
+        aij = weight[k - lo]
+        if aij == 0.0:
+            continue
+        j = indices[k]
+        cj = col[j]
+        if cj < 0:
+            bi -= aij * fix[j]
+            diag -= aij
+        elif cj == ci:  # a dummy of i itself: P_j - P_i = off_j
+            bi -= aij * off[j]
+        else:
+            bi -= aij * off[j]
+            diag -= aij
+            if base + m + ns == top:  # a support count that does not match these positions
+                overflow[0] = True
+                break
+            if cj > last:
+                raw_col[base + m] = cj
+                raw_val[base + m] = aij
+                m += 1
+                last = cj
             else:
-                bi -= aij * off[j]
-                diag -= aij
-                if base + m + ns == top:  # a support count that does not match these positions
-                    overflow[0] = True
-                    break
-                if cj > last:
-                    raw_col[base + m] = cj
-                    raw_val[base + m] = aij
-                    m += 1
-                    last = cj
-                else:
-                    ns += 1
-                    raw_col[top - ns] = cj
-                    raw_val[top - ns] = aij
-        raw_val[base] = diag
-        cnt = m
-        if ns:
-            cnt = _merge_side(raw_col, raw_val, base, m, top, ns)
-        if diag == 0.0:  # isolated unknown: pin it to zero rather than hand PETSc an empty row
-            raw_val[base] = -1.0  # L-space: +1 in A = -L
-            cnt = 1
-            bi = 0.0
-        nnz[r] = cnt
-        b[r] = bi
+                ns += 1
+                raw_col[top - ns] = cj
+                raw_val[top - ns] = aij
+    raw_val[base] = diag
+    cnt = m
+    if ns:
+        cnt = _merge_side(raw_col, raw_val, base, m, top, ns)
+    if diag == 0.0:  # isolated unknown: pin it to zero rather than hand PETSc an empty row
+        raw_val[base] = -1.0  # L-space: +1 in A = -L
+        cnt = 1
+        bi = 0.0
+    nnz[r] = cnt
+    b[r] = bi
 
 
 @njit(cache=True)
@@ -253,16 +291,23 @@ def _support_counts(x, rows, qpos, offsets, indices, r2max):
 
 
 def assemble(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl, h, dwfac, eta2, row_start, lcorr=None,
-             skip=None, support=None, moment=None):
+             skip=None, support=None, moment=None, correction_out=None, det_min=DET_MIN):
     """CSR (indptr, global cols, values) and b of A P = b, A = -L, b = -RHS, for the owned unknowns
     ``rows`` (particle indices, in row order); ``qpos[r]`` is the row of ``rows[r]`` in ``nl``.
     With ``lcorr`` (the correction matrices L_i, built without the neighbours flagged in ``skip``) the
     Laplacian is the first-order consistent one; ``moment`` (per particle), when the correction matrix's
     pass computed the first moments, spares ``first_moments``. ``support`` (per particle, self included),
-    when the density pass at these positions counted it, spares the pass that sizes the rows."""
+    when the density pass at these positions counted it, spares the pass that sizes the rows.
+    ``correction_out`` (per particle): the correction matrix of every row of ``nl``, as
+    ``operators.correction_matrix`` builds it (without the neighbours in ``skip``, ``det_min``), from this
+    pass over the pairs: a pass of its own cost 12 ms a step on the 58k tank (one core), this one adds
+    about half of that. The Laplacian of eq. (13) only: the consistent one reads L before the rows."""
     consistent = lcorr is not None
+    if consistent and correction_out is not None:
+        raise ValueError("ppe.assemble: the consistent Laplacian reads L before the rows; pass lcorr or "
+                         "correction_out, not both")
     if not consistent:
-        moment = np.zeros((1, x.shape[1]))
+        moment = None
     elif moment is None:
         moment = np.zeros((x.shape[0], x.shape[1]))
         first_moments(x, mass, rho, lcorr, rows, qpos, nl.offsets, nl.indices, h, dwfac, eta2, moment)
@@ -279,8 +324,10 @@ def assemble(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl, h, dwfac, et
     nnz = np.empty(rows.size, np.int64)
     b = np.empty(rows.size)
     overflow = np.zeros(1, np.bool_)
-    _rows(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl.offsets, nl.indices, h, dwfac, eta2,
-          row_start, moment, skip, consistent, raw_ptr, raw_col, raw_val, nnz, b, overflow)
+    rowpos = np.full(nl.query.size, -1, np.int64)
+    rowpos[qpos] = np.arange(rows.size)
+    _rows(x, mass, rho, col, off, fix, rhs_rows, nl.query, rowpos, nl.offsets, nl.indices, h, dwfac, eta2,
+          moment, skip, det_min, correction_out, raw_ptr, raw_col, raw_val, nnz, b, overflow)
     if overflow[0]:
         raise ValueError("ppe.assemble: a row has more neighbours inside the support than `support` gives")
     indptr = _compact_in_place(raw_ptr, raw_col, raw_val, nnz, -1.0)

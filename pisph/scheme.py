@@ -77,6 +77,10 @@ class ISPHStep:
         self.wall_function = case.physics.bed_friction == "log_law"
         self.correct = case.scheme.kernel_correction
         self.consistent = case.scheme.laplacian == "consistent"
+        # the correction matrix comes out of the PPE assembly's pass over the pairs, unless something reads
+        # it before: the consistent Laplacian's first moments, the divergence-free source
+        self.correction_in_ppe = (self.correct and not self.consistent
+                                  and case.scheme.ppe_source != "divergence_free")
         self.hydrostatic_neumann = case.scheme.dummy_pressure == "hydrostatic"
         self.shift = case.scheme.shifting != "none"
         self.surface_nu = case.scheme.surface_damping * self.h * np.sqrt(np.linalg.norm(self.g) * self.h)
@@ -366,7 +370,8 @@ class ISPHStep:
         """The correction matrix at r*, without the dry and waterline wall particles (and their dummies):
         they hold P = 0, the air's pressure, so a fluid particle near the wall at the water line would
         otherwise average the hydrostatic slope below with the flat air above, as no particle in the open
-        surface does, and be pushed along the wall. The divergence-free source comes after, as it reads L."""
+        surface does, and be pushed along the wall. The divergence-free source comes after, as it reads L.
+        Unless something reads L before the PPE rows (``correction_in_ppe``), the assembly's pass makes it."""
         nl, n, dom, case = self.nl, st.n_owned, self.domain, self.case
         rows = self.rows
         self.skip = np.zeros(st.n, np.bool_)
@@ -375,11 +380,12 @@ class ISPHStep:
             dom.refresh_array(self.skip, n)  # a dummy's parent may be a ghost
             self.skip[self.dummies] = self.skip[self.parent[self.dummies]]
             dom.refresh_array(self.skip, n)
-        if self.correct or self.consistent:
+        if (self.correct or self.consistent) and not self.correction_in_ppe:
             # the consistent Laplacian's first moments come from the same pass over the pairs
             wk.moment = np.zeros((st.n, self.dim)) if self.consistent else None
             operators.correction_matrix(st.x, st.mass, st.rho, rows, nl.offsets, nl.indices, self.h,
-                                        self.dwfac, 1e-3, self.skip, self.lcorr, self.eta2, wk.moment)
+                                        self.dwfac, operators.DET_MIN, self.skip, self.lcorr, self.eta2,
+                                        wk.moment)
             dom.refresh_array(self.lcorr, n)
         u_src = wk.u_src
         if case.scheme.ppe_source == "divergence_free":
@@ -459,7 +465,9 @@ class ISPHStep:
         indptr, cols, vals, b = ppe.assemble(st.x, st.mass, st.rho, col, off, fix, rhs, u, qpos[u], nl,
                                              self.h, self.dwfac, self.eta2, row_start,
                                              self.lcorr if self.consistent else None, self.skip, wk.support,
-                                             wk.moment)
+                                             wk.moment, self.lcorr if self.correction_in_ppe else None)
+        if self.correction_in_ppe:
+            dom.refresh_array(self.lcorr, n)
         self._tic("ppe_assembly", t0)
         sol, sinfo = self.solver.solve(indptr, cols, vals, b, st.p[u], n_glob)
         self.timings["petsc_setup"] = self.timings.get("petsc_setup", 0.0) + sinfo.setup_s

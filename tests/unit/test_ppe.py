@@ -384,3 +384,39 @@ def test_rows_sized_by_the_density_pass():
     with pytest.raises(ValueError, match="more neighbours inside the support"):
         ppe.assemble(x, mass, rho, col, off, fix, rhs, rows, rows, nl, H, dwfac, ETA2, 0,
                      support=np.maximum(support - 3, 0))
+
+
+def test_correction_matrix_from_the_assembly_pass():
+    """The step takes the correction matrix L of every list row from the assembly's pass over the pairs
+    (``correction_out``) instead of ``operators.correction_matrix``'s own: the same L to rounding on the
+    unknowns' rows, on the Dirichlet rows (the free surface, which are no PPE rows but need L for the
+    pressure gradient) and with the dry wall particles left out (``skip``); the same matrix (its pattern bit
+    for bit; numba compiles the pass anew with L, and fastmath may contract its sums otherwise).
+    A box with a jittered lattice and a Verlet skin, so that L differs from row to row and the skin's pairs,
+    which the assembly skips and the correction pass sums as zeros, are there."""
+    b = box(modes=(CLOSED, OPEN_HI))
+    n = b["n"]
+    rng = np.random.default_rng(3)
+    x = b["x"] + np.where((b["kind"] == kinds.FLUID)[:, None], rng.uniform(-0.1, 0.1, (n, 2)) * DX, 0.0)
+    nl = neighbours.build(x, np.arange(n), np.arange(n), 2.0 * H + 0.2 * DX)
+    free = b["top"].copy()
+    col, rows, off, fix = setup(b, free, hydrostatic=True)
+    skip = (b["kind"] != kinds.FLUID) & (x[:, 1] > 0.6 * x[b["top"], 1].max())  # the upper walls: "dry"
+    rho = b["rho"] * (1.0 + 0.01 * rng.standard_normal(n))
+    alone = np.zeros((n, 2, 2))
+    operators.correction_matrix(x, b["mass"], rho, nl.query, nl.offsets, nl.indices, H, b["dwfac"],
+                                operators.DET_MIN, skip, alone)
+    fused = np.full((n, 2, 2), np.nan)
+    rhs = rng.standard_normal(rows.size)
+    args = (x, b["mass"], rho, col, off, fix, rhs, rows, rows.copy(), nl, H, b["dwfac"], ETA2, 0)
+    plain = ppe.assemble(*args, skip=skip)
+    with_l = ppe.assemble(*args, skip=skip, correction_out=fused)
+    for u, v in zip(plain[:2], with_l[:2], strict=True):
+        np.testing.assert_array_equal(u, v)
+    for u, v in zip(plain[2:], with_l[2:], strict=True):
+        np.testing.assert_allclose(v, u, rtol=1e-13, atol=1e-13 * np.abs(u).max())
+    assert np.abs(alone - np.eye(2)).max() > 0.05  # the rows' L are not the identity
+    assert np.all(free[nl.query] | (col[nl.query] >= 0))  # every list row is either kind
+    np.testing.assert_allclose(fused, alone, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="not both"):
+        ppe.assemble(*args, alone, skip=skip, correction_out=fused)
