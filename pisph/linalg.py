@@ -142,7 +142,7 @@ class PressureSolver:
         self.ksp.setUp()
         t1 = time.perf_counter()
         self.ksp.solve(bv, xv)
-        return t1, time.perf_counter(), self.ksp.getConvergedReason()
+        return t1, self.ksp.getConvergedReason()
 
     def solve(self, indptr, cols, vals, b, x0, n_global: int) -> tuple:
         n = b.size
@@ -164,11 +164,11 @@ class PressureSolver:
             if self.auto:
                 self._choose_pc(n_global)
         rebuild = rebuild or self._age >= self.pc_reuse or self._its_last > 2 * self._its_built + 2
-        t1, t2, reason = self._run(A, bv, xv, rebuild)
+        t1, reason = self._run(A, bv, xv, rebuild)
         if reason < 0 and not rebuild:  # a stale preconditioner is no reason to stop the run
             rebuild = True
             xv.setArray(x0)
-            t1, t2, reason = self._run(A, bv, xv, True)  # the failed try counts as set-up time
+            t1, reason = self._run(A, bv, xv, True)  # the failed try counts as set-up time
         its = self.ksp.getIterationNumber()
         res = self.ksp.getResidualNorm()
         self._age = 1 if rebuild else self._age + 1
@@ -191,7 +191,8 @@ class PressureSolver:
             # next step's matrix (0.75 kB a particle in 3D)
             self.ksp.reset()
             self._n = None
-        info = SolveInfo(its, float(true_res), int(reason), t1 - t0, t2 - t1, n_global)
+        # the true residual and the hand-back count as solve: the step's phases add up to its wall time
+        info = SolveInfo(its, float(true_res), int(reason), t1 - t0, time.perf_counter() - t1, n_global)
         if reason < 0:
             names = {v: k for k, v in vars(PETSc.KSP.ConvergedReason).items() if isinstance(v, int)}
             raise SolverError(f"PPE solve diverged: reason {names.get(reason, reason)} ({reason}) after "

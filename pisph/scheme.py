@@ -238,8 +238,7 @@ class ISPHStep:
         fs, n_fs, pin = self._free_surface(st, wk)
         self._gradient_support(st, wk, fs)
         self._tic("forces", t0)  # the free surface and the correction matrix (a tenth of a 3D step)
-        sinfo, n_glob = self._pressure(st, wk, fs, n_fs, pin, dt)
-        t0 = time.perf_counter()
+        sinfo, n_glob, t0 = self._pressure(st, wk, fs, n_fs, pin, dt)
         self._correct(st, wk, fs, dt)
         info = self._finish(st, wk, dt)
         info.iterations, info.residual, info.n_unknowns = sinfo.iterations, sinfo.residual, n_glob
@@ -421,7 +420,8 @@ class ISPHStep:
         return fs, n_fs, pin
 
     def _pressure(self, st, wk: Work, fs, n_fs, pin, dt):
-        """Step 7: number the unknowns, fold the dummies, assemble and solve; P on every particle."""
+        """Step 7: number the unknowns, fold the dummies, assemble and solve; P on every particle. Returns
+        the solve's information, the number of unknowns and the time the solve returned."""
         nl, n, dom, case = self.nl, st.n_owned, self.domain, self.case
         t0 = time.perf_counter()
         fix = np.zeros(st.n)  # Dirichlet values: 0 at the free surface, the last value at a pin
@@ -470,6 +470,7 @@ class ISPHStep:
             dom.refresh_array(self.lcorr, n)
         self._tic("ppe_assembly", t0)
         sol, sinfo = self.solver.solve(indptr, cols, vals, b, st.p[u], n_glob)
+        t_solved = time.perf_counter()  # what follows, the pressure handed to the particles, is correction
         self.timings["petsc_setup"] = self.timings.get("petsc_setup", 0.0) + sinfo.setup_s
         self.timings["petsc_solve"] = self.timings.get("petsc_solve", 0.0) + sinfo.solve_s
         # the unknowns and Dirichlet particles first; a dummy's column is its parent's, which may be
@@ -486,7 +487,7 @@ class ISPHStep:
         else:
             st.p[dd] = np.where(col[dd] < 0, fix[dd], st.p[w] + off[dd])
         dom.refresh(st, ("p",))
-        return sinfo, n_glob
+        return sinfo, n_glob, t_solved
 
     def _correct(self, st, wk: Work, fs, dt) -> None:
         """Step 8 (and 10): u^{n+1} = u* - dt grad P / rho, then the position update and shifting."""
