@@ -10,7 +10,7 @@ import numpy as np
 from numba import njit, prange
 
 from . import kinds
-from .kernel import FASTMATH, grad_factor, offset
+from .kernel import FASTMATH, grad_factor, offset, offset_from, position
 from .operators import DET_MIN, moment_matrix_acc, ppe_weight, store_inverse, transposed_product, volumes
 
 SOURCES = ("density_invariant", "divergence_free", "hs", "hs_ecs")
@@ -107,8 +107,10 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h
     correction where ``moment`` is not None (numba compiles the pass without what is None).
     Each row in two loops: the weights a_ij of all its pairs (and L's sums), with no branch, then the
     columns, which branch on each neighbour's kind. The first loop does not vectorise (LLVM cannot tell
-    its store from the gathers), but kept apart from the branches it runs faster: the row and L together
-    took 12 % less than the rows alone (one loop) plus ``operators.correction_matrix``'s own pass."""
+    its store from the gathers; for the same reason r_i and rho_i are read before it), but kept apart from
+    the branches it runs faster: the row and L together took 12-15 % less than the rows alone (one loop)
+    plus ``operators.correction_matrix``'s own pass, and 11-13 % less again with r_i and rho_i read once
+    (medians of 25 interleaved calls on the 58k tank, one core)."""
     dim = x.shape[1]
     h_inv = 1.0 / h
     # the volumes of L and of the consistent correction: zero for the neighbours in ``skip``
@@ -132,15 +134,17 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h
                 if dim == 3:
                     q2 = moment[i, 2]
             ml = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            xi = position(x, i)
+            rho_i = rho[i]
             for k in range(lo, offsets[a + 1]):  # the self-pair and the skin's pairs weigh exactly 0
                 j = indices[k]
-                d0, d1, d2 = offset(x, i, j)
+                d0, d1, d2 = offset_from(xi, x, j)
                 r2 = d0 * d0 + d1 * d1 + d2 * d2
                 rr = np.sqrt(r2)
                 f = grad_factor(rr, h_inv, dwfac) * vol_l[j]
                 if lcorr is not None:
                     ml = moment_matrix_acc(ml, -f, d0, d1, d2)
-                aij = ppe_weight(rr, r2, mass[j], rho[i], rho[j], h_inv, dwfac, eta2)
+                aij = ppe_weight(rr, r2, mass[j], rho_i, rho[j], h_inv, dwfac, eta2)
                 if moment is not None:
                     aij -= f * (q0 * d0 + q1 * d1 + q2 * d2)
                 weight[k - lo] = aij
