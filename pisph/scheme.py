@@ -237,7 +237,7 @@ class ISPHStep:
         t0 = self._tic("forces", t0)
         fs, n_fs, pin = self._free_surface(st, wk)
         self._gradient_support(st, wk, fs)
-        self._tic("forces", t0)  # the free surface and the correction matrix (a tenth of a 3D step)
+        self._tic("forces", t0)  # the free surface (and L where the PPE pass does not make it)
         sinfo, n_glob, t0 = self._pressure(st, wk, fs, n_fs, pin, dt)
         self._correct(st, wk, fs, dt)
         info = self._finish(st, wk, dt)
