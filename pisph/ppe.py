@@ -110,7 +110,8 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h
     its store from the gathers; for the same reason r_i and rho_i are read before it), but kept apart from
     the branches it runs faster: the row and L together took 12-15 % less than the rows alone (one loop)
     plus ``operators.correction_matrix``'s own pass, and 11-13 % less again with r_i and rho_i read once
-    (medians of 25 interleaved calls on the 58k tank, one core)."""
+    (medians of 25 interleaved calls on the 58k tank, one core, a throttled machine; at the minima 8-9 %
+    less in all)."""
     dim = x.shape[1]
     h_inv = 1.0 / h
     # the volumes of L and of the consistent correction: zero for the neighbours in ``skip``
