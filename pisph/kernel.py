@@ -84,21 +84,6 @@ def offset(x, i, j):
 
 
 @njit(inline="always", cache=True)
-def position(x, i):
-    """r_i as three scalars (the third 0 in 2D), read once before a pair loop that stores: LLVM cannot
-    tell the store from x and would read r_i again at every pair."""
-    p2 = x[i, 2] if x.shape[1] == 3 else 0.0
-    return x[i, 0], x[i, 1], p2
-
-
-@njit(inline="always", cache=True)
-def offset_from(p, x, j):
-    """r_i - r_j for r_i = ``position(x, i)``."""
-    d2 = p[2] - x[j, 2] if x.shape[1] == 3 else 0.0
-    return p[0] - x[j, 0], p[1] - x[j, 1], d2
-
-
-@njit(inline="always", cache=True)
 def outer_acc(g, e0, e1, e2, d0, d1, d2):
     """g + e (x) d for a 3 x 3 sum g held row by row in a 9-tuple: gradient sums stay in registers, with
     no array per particle (in 2D the third entries are 0 and stay 0)."""

@@ -10,8 +10,8 @@ import numpy as np
 from numba import njit, prange
 
 from . import kinds
-from .kernel import FASTMATH, grad_factor, offset, offset_from, position
-from .operators import DET_MIN, moment_matrix_acc, ppe_weight, store_inverse, transposed_product, volumes
+from .kernel import FASTMATH, grad_factor, offset
+from .operators import DET_MIN, ppe_weight, store_inverse, transposed_product, volumes
 
 SOURCES = ("density_invariant", "divergence_free", "hs", "hs_ecs")
 
@@ -106,12 +106,13 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h
     correction matrix L of every list row into ``lcorr`` unless it is None (``assemble``); the consistent
     correction where ``moment`` is not None (numba compiles the pass without what is None).
     Each row in two loops: the weights a_ij of all its pairs (and L's sums), with no branch, then the
-    columns, which branch on each neighbour's kind. The first loop does not vectorise (LLVM cannot tell
-    its store from the gathers; for the same reason r_i and rho_i are read before it), but kept apart from
-    the branches it runs faster: the row and L together took 12-15 % less than the rows alone (one loop)
-    plus ``operators.correction_matrix``'s own pass, and 11-13 % less again with r_i and rho_i read once
-    (medians of 25 interleaved calls on the 58k tank, one core, a throttled machine; at the minima 8-9 %
-    less in all)."""
+    columns (``_columns``), which branch on each neighbour's kind. The first loop stores the weights, so it
+    vectorises only where LLVM knows the store cannot alias the gathers: numba tells it so (noalias) for a
+    prange body without aliased variables, so the body indexes arrays directly, passes none to an inlined
+    helper and takes no views, and L's sums go to ``msum`` and are inverted after the loop. The assembly and
+    L per call on the 58k tank, one core, best of 25 interleaved calls, two runs on a throttled machine:
+    73.4 and 51.0 ms as two passes (``operators.correction_matrix``, then the rows in one branching loop),
+    66.3 and 47.2 ms with this loop scalar, 60.5 and 41.7 ms vectorised."""
     dim = x.shape[1]
     h_inv = 1.0 / h
     # the volumes of L and of the consistent correction: zero for the neighbours in ``skip``
@@ -121,45 +122,75 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h
     for a in range(query.size):
         longest = max(longest, offsets[a + 1] - offsets[a])
     n_tasks = (query.size + ROWS_PER_TASK - 1) // ROWS_PER_TASK
+    weights = np.empty((n_tasks, longest))
+    msum = np.zeros((query.size if lcorr is not None else 1, 6))
+    three = dim == 3
     for task in prange(n_tasks):
-        weight = np.empty(longest)
         for a in range(task * ROWS_PER_TASK, min((task + 1) * ROWS_PER_TASK, query.size)):
             r = rowpos[a]
             if r < 0 and lcorr is None:
                 continue
             i = query[a]
             lo = offsets[a]
+            hi = offsets[a + 1]
             q0 = q1 = q2 = 0.0
             if moment is not None:
-                q0, q1 = moment[i, 0], moment[i, 1]
-                if dim == 3:
+                q0 = moment[i, 0]
+                q1 = moment[i, 1]
+                if three:
                     q2 = moment[i, 2]
-            ml = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-            xi = position(x, i)
+            xi0 = x[i, 0]
+            xi1 = x[i, 1]
+            xi2 = x[i, 2] if three else 0.0
             rho_i = rho[i]
-            for k in range(lo, offsets[a + 1]):  # the self-pair and the skin's pairs weigh exactly 0
+            m0 = m1 = m2 = m3 = m4 = m5 = 0.0
+            for k in range(lo, hi):  # the self-pair and the skin's pairs weigh exactly 0
                 j = indices[k]
-                d0, d1, d2 = offset_from(xi, x, j)
+                d0 = xi0 - x[j, 0]
+                d1 = xi1 - x[j, 1]
+                d2 = xi2 - x[j, 2] if three else 0.0
                 r2 = d0 * d0 + d1 * d1 + d2 * d2
                 rr = np.sqrt(r2)
                 f = grad_factor(rr, h_inv, dwfac) * vol_l[j]
                 if lcorr is not None:
-                    ml = moment_matrix_acc(ml, -f, d0, d1, d2)
+                    m0 -= f * d0 * d0
+                    m1 -= f * d0 * d1
+                    m2 -= f * d0 * d2
+                    m3 -= f * d1 * d1
+                    m4 -= f * d1 * d2
+                    m5 -= f * d2 * d2
                 aij = ppe_weight(rr, r2, mass[j], rho_i, rho[j], h_inv, dwfac, eta2)
                 if moment is not None:
                     aij -= f * (q0 * d0 + q1 * d1 + q2 * d2)
-                weight[k - lo] = aij
+                weights[task, k - lo] = aij
             if lcorr is not None:
-                store_inverse(lcorr, i, dim, det_min, ml)
+                msum[a, 0] = m0
+                msum[a, 1] = m1
+                msum[a, 2] = m2
+                msum[a, 3] = m3
+                msum[a, 4] = m4
+                msum[a, 5] = m5
             if r >= 0:
-                _columns(col, off, fix, rhs_v[r], i, indices, lo, offsets[a + 1], weight, raw_ptr[r],
+                _columns(col, off, fix, rhs_v[r], i, indices, lo, hi, weights, task, raw_ptr[r],
                          raw_ptr[r + 1], raw_col, raw_val, nnz, b, r, overflow)
+    if lcorr is not None:
+        _inverses(msum, query, dim, det_min, lcorr)
 
 
-@njit(inline="always", cache=True)
-def _columns(col, off, fix, bi, i, indices, lo, hi, weight, base, top, raw_col, raw_val, nnz, b, r, overflow):
-    """Row r of the matrix from the weights of row i's pairs: a Dirichlet neighbour's value goes to b, a
-    dummy's column is its parent's (its offset to b), the rest are entries, kept in column order."""
+@njit(parallel=True, cache=True)
+def _inverses(msum, query, dim, det_min, lcorr):
+    """lcorr[query[a]] = M^-1 for the six sums of M in msum[a] (``operators.store_inverse``)."""
+    for a in prange(query.size):
+        store_inverse(lcorr, query[a], dim, det_min,
+                      (msum[a, 0], msum[a, 1], msum[a, 2], msum[a, 3], msum[a, 4], msum[a, 5]))
+
+
+@njit(cache=True)
+def _columns(col, off, fix, bi, i, indices, lo, hi, weights, task, base, top, raw_col, raw_val, nnz, b, r,
+             overflow):
+    """Row r of the matrix from the weights of row i's pairs (``weights[task]``): a Dirichlet neighbour's
+    value goes to b, a dummy's column is its parent's (its offset to b), the rest are entries, kept in
+    column order. Not inlined: an inlined helper that takes arrays would alias them in ``_rows``' body."""
     ci = col[i]
     raw_col[base] = ci
     diag = 0.0
@@ -167,7 +198,7 @@ def _columns(col, off, fix, bi, i, indices, lo, hi, weight, base, top, raw_col, 
     ns = 0  # entries out of column order (a dummy's column is its parent's), kept from top down
     last = -1
     for k in range(lo, hi):
-        aij = weight[k - lo]
+        aij = weights[task, k - lo]
         if aij == 0.0:
             continue
         j = indices[k]
