@@ -109,21 +109,26 @@ def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, 
     vol = np.where(skip, 0.0, volumes(mass, rho))
     for a in prange(query.size):
         i = query[a]
-        m = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        m00 = m01 = m02 = m11 = m12 = m22 = 0.0
         c0 = c1 = c2 = 0.0
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
             d0, d1, d2 = offset(x, i, j)
             r2 = d0 * d0 + d1 * d1 + d2 * d2
             r = np.sqrt(r2)
-            # the self-pair adds f r_ij r_ij = 0
-            m = moment_matrix_acc(m, -grad_factor(r, h_inv, dwfac) * vol[j], d0, d1, d2)
+            f = -grad_factor(r, h_inv, dwfac) * vol[j]  # the self-pair adds f r_ij r_ij = 0
+            m00 += f * d0 * d0
+            m01 += f * d0 * d1
+            m02 += f * d0 * d2
+            m11 += f * d1 * d1
+            m12 += f * d1 * d2
+            m22 += f * d2 * d2
             if moment_out is not None:
                 aij = ppe_weight(r, r2, mass[j], rho[i], rho[j], h_inv, dwfac, eta2)
                 c0 -= aij * d0
                 c1 -= aij * d1
                 c2 -= aij * d2
-        store_inverse(out, i, dim, det_min, m)
+        store_inverse(out, i, dim, det_min, (m00, m01, m02, m11, m12, m22))
         if moment_out is not None:
             q0, q1, q2 = transposed_product(out, i, c0, c1, c2)
             moment_out[i, 0] = q0
@@ -140,14 +145,6 @@ def transposed_product(lcorr, i, c0, c1, c2):
     return (lcorr[i, 0, 0] * c0 + lcorr[i, 1, 0] * c1 + lcorr[i, 2, 0] * c2,
             lcorr[i, 0, 1] * c0 + lcorr[i, 1, 1] * c1 + lcorr[i, 2, 1] * c2,
             lcorr[i, 0, 2] * c0 + lcorr[i, 1, 2] * c1 + lcorr[i, 2, 2] * c2)
-
-
-@njit(inline="always", cache=True)
-def moment_matrix_acc(m, f, d0, d1, d2):
-    """m + f r_ij (x) r_ij for the symmetric M of ``correction_matrix`` held as its six sums
-    (xx, xy, xz, yy, yz, zz; in registers, with no array per particle)."""
-    return (m[0] + f * d0 * d0, m[1] + f * d0 * d1, m[2] + f * d0 * d2,
-            m[3] + f * d1 * d1, m[4] + f * d1 * d2, m[5] + f * d2 * d2)
 
 
 @njit(inline="always", cache=True)

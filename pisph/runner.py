@@ -252,9 +252,7 @@ class Simulation:
         slowest = dom.allreduce_array(np.array([t[k] for k in names]), "max") if names else np.zeros(0)
         if dom.rank != 0 or not self.write_output:
             return
-        import json
-
-        from .io.atomic import atomic_write_text
+        from .io.atomic import atomic_write_json
 
         parts = dict(zip(names, (float(v) for v in slowest), strict=True))
         step_s = sum(parts.values())
@@ -262,7 +260,7 @@ class Simulation:
         record = {"steps": steps, "wall_s": wall, "ranks": dom.size, "particle_steps": particle_steps,
                   "particle_steps_per_s": particle_steps / max(wall, 1e-300),
                   "ppe_share": ppe / step_s if step_s > 0 else math.nan, "step_parts_s": parts}
-        atomic_write_text(self.run_dir / "performance.json", json.dumps(record, indent=2) + "\n")
+        atomic_write_json(self.run_dir / "performance.json", record)
 
     # -- the loop -----------------------------------------------------------------------------------
     def run(self, max_steps: int | None = None) -> RunResult:

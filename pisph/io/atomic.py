@@ -61,6 +61,13 @@ def atomic_write_text(path, text: str) -> None:
         tmp.write_text(text, encoding="utf-8")
 
 
+def atomic_write_json(path, obj) -> None:
+    """``obj`` as indented JSON, written atomically."""
+    import json
+
+    atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
+
+
 def atomic_savetxt(path, columns, data) -> None:
     """A CSV with a header line of ``columns``, written atomically."""
     import numpy as np

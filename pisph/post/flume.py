@@ -14,7 +14,6 @@ pressure against the bed particles' next to the inlet.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 from dataclasses import asdict, dataclass
@@ -26,7 +25,7 @@ from .. import kinds
 from ..boundaries.openbc import KAPPA, inflow_profile, layout
 from ..case import load_case
 from ..geometry.flume import cylinder_x, cylinder_y
-from ..io.atomic import atomic_savefig, atomic_savetxt, atomic_write_text
+from ..io.atomic import atomic_savefig, atomic_savetxt, atomic_write_json
 from ..io.snapshots import SNAP_DIR, read_snapshot
 from .interpolate import shepard, water
 
@@ -342,7 +341,7 @@ def cylinder_report(run: Path, fl: Flume, t_from: float, out: Path | None = None
     atomic_savetxt(out / "bed_shear.csv", ["x", "y", "tau_Pa", "amplification"],
                    np.column_stack([xb[:, 0], xb[:, 1], tau, amp]))
     atomic_savetxt(out / "horseshoe.csv", ["x", "u_near_bed"], np.column_stack([near, hs_mean]))
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    atomic_write_json(out / "summary.json", summary)
     _plots(out, fl, gx, gz, g_mean, z_st, cp_st_mean, first, bed_line, cp_bed, xb, amp, files[-1],
            slice_heights or default_slice_heights(fl))
     return summary
@@ -454,7 +453,7 @@ def channel_report(run: Path, fl: Flume, t_from: float) -> dict:
     atomic_savetxt(out / "channel.csv", ["t", "u_mean_mid", "level_in", "level_mid", "level_out", "fluid"],
                    data)
     summary = channel_summary(data, fl, t_from)
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    atomic_write_json(out / "summary.json", summary)
     return summary
 
 

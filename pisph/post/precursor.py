@@ -4,7 +4,6 @@ averaged over x (and y) and over the snapshots from ``t_from``, written as the C
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -12,7 +11,7 @@ import numpy as np
 
 from .. import kinds
 from ..boundaries.openbc import KAPPA, log_mean, smooth_z0
-from ..io.atomic import atomic_savetxt, atomic_write_text
+from ..io.atomic import atomic_savetxt, atomic_write_json
 from ..io.snapshots import read_snapshot
 from .flume import snapshots
 
@@ -55,5 +54,5 @@ def precursor_report(run: Path, case, t_from: float) -> dict:
                        bed_shear_body_force_Pa=case.physics.rho0 * gx * depth,
                        bed_shear_wall_function_Pa=case.physics.rho0
                        * (KAPPA * u[0] / math.log(z[0] / z0)) ** 2)
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    atomic_write_json(out / "summary.json", summary)
     return summary

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.atomic import atomic_path, atomic_savefig, atomic_write_text
+from ..io.atomic import atomic_path, atomic_savefig, atomic_write_json
 from ..sediment.scour import BED_DIR, SCOUR_COLUMNS, SCOUR_CSV, smoothed
 
 #: Wang et al. (2018) Table 1: flow depth h (m), friction velocity u* (m/s), measured and ISPH maximum
@@ -102,7 +102,7 @@ def scour_report(run: Path, case, flow: dict | None = None, bed_times: list[floa
     summary.update(performance(run))
     if flow is not None:
         summary["flow"] = flow
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    atomic_write_json(out / "summary.json", summary)
     _plots(out, s, pick_maps(maps, bed_times), case, summary, maps[-1] if maps else None)
     return summary
 
