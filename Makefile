@@ -28,7 +28,7 @@ HANG    := timeout --kill-after=10 900
 test: setup lint
 	$(PY) -m pytest -q tests
 	$(HANG) $(MPIRUN) 2 $(MPITEST)
-	$(HANG) $(MPIRUN) 3 $(MPITEST) -k "hydrostatic_2d or halo or restart or erosion or deposition or scene_start"
+	$(HANG) $(MPIRUN) 3 $(MPITEST) -k "hydrostatic_2d or halo or restart or erosion or deposition or scene_start or linalg"
 
 # the runs of many minutes left out of `make test` (the coarse and the laminar cylinder cases on 2 ranks,
 # ~13 min here)

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import petsc4py
+from numba import njit
 
 petsc4py.init(["pisph", "-no_signal_handler"])  # signals are the runner's (stop requests), not PETSc's
 from petsc4py import PETSc  # noqa: E402
@@ -71,6 +72,40 @@ class SolveInfo:
     n: int
 
 
+@njit(cache=True)
+def split_rows(indptr, cols, vals, lo, hi):
+    """A rank's CSR rows (global, sorted columns) as PETSc's two blocks: the columns it owns, [lo, hi),
+    numbered from lo, and the others, global. ``MatCreateMPIAIJWithSplitArrays`` takes these as they are;
+    from one CSR ``MatCreateMPIAIJWithArrays`` inserts entry by entry (2 ranks, 16 000 rows a rank of the
+    demo case: 10.8 ms a step, against 0.6 ms for the serial matrix)."""
+    n = indptr.size - 1
+    di = np.zeros(n + 1, indptr.dtype)
+    oi = np.zeros(n + 1, indptr.dtype)
+    for r in range(n):
+        inside = 0
+        for k in range(indptr[r], indptr[r + 1]):
+            inside += lo <= cols[k] < hi
+        di[r + 1] = di[r] + inside
+        oi[r + 1] = oi[r] + indptr[r + 1] - indptr[r] - inside
+    dj = np.empty(di[n], cols.dtype)
+    dv = np.empty(di[n])
+    oj = np.empty(oi[n], cols.dtype)
+    ov = np.empty(oi[n])
+    for r in range(n):
+        d, o = di[r], oi[r]
+        for k in range(indptr[r], indptr[r + 1]):
+            c = cols[k]
+            if lo <= c < hi:
+                dj[d] = c - lo
+                dv[d] = vals[k]
+                d += 1
+            else:
+                oj[o] = c
+                ov[o] = vals[k]
+                o += 1
+    return di, dj, dv, oi, oj, ov
+
+
 def _mpi_comm(domain):
     comm = getattr(domain, "mpi_comm", None)
     return PETSc.COMM_SELF if comm is None else PETSc.Comm(comm)
@@ -110,6 +145,7 @@ class PressureSolver:
         self._age = 0  # solves since the preconditioner was built
         self._its_built = 0  # iterations of the first solve with it
         self._its_last = 0
+        self._held = None
         # ranks must agree on every collective PETSc call: a local size change is everybody's
         serial = domain is None or domain.size == 1
         self._any = (lambda v: v) if serial else (lambda v: domain.allreduce(v, "max"))
@@ -144,15 +180,24 @@ class PressureSolver:
         self.ksp.solve(bv, xv)
         return t1, self.ksp.getConvergedReason()
 
-    def solve(self, indptr, cols, vals, b, x0, n_global: int) -> tuple:
+    def _matrix(self, indptr, cols, vals, n_global: int, row_start: int):
+        """The PPE matrix over the ranks' rows; PETSc adopts the arrays as they are (no copy: 30 ms and
+        ~0.5 kB a particle in 3D), so they are kept until the KSP lets go of the matrix."""
+        n = indptr.size - 1
+        csr = (np.ascontiguousarray(indptr, PETSc.IntType), np.ascontiguousarray(cols, PETSc.IntType),
+               np.ascontiguousarray(vals, PETSc.ScalarType))
+        if self.comm.getSize() > 1:
+            blocks = split_rows(*csr, row_start, row_start + n)
+            csr = (blocks[:3], blocks[3:])
+        A = PETSc.Mat().createAIJWithArrays(size=((n, n_global), (n, n_global)), csr=csr, comm=self.comm)
+        A.assemble()
+        return A, csr
+
+    def solve(self, indptr, cols, vals, b, x0, n_global: int, row_start: int = 0) -> tuple:
+        """``row_start``: the global number of this rank's first row (its unknowns' exclusive prefix sum)."""
         n = b.size
         t0 = time.perf_counter()
-        # on one rank PETSc adopts the arrays as they are (no copy: 30 ms and ~0.5 kB a particle in 3D)
-        A = PETSc.Mat().createAIJWithArrays(
-            size=((n, n_global), (n, n_global)),
-            csr=(np.ascontiguousarray(indptr, PETSc.IntType), np.ascontiguousarray(cols, PETSc.IntType),
-                 np.ascontiguousarray(vals, PETSc.ScalarType)), comm=self.comm)
-        A.assemble()
+        A, csr = self._matrix(indptr, cols, vals, n_global, row_start)
         bv = A.createVecLeft()
         xv = A.createVecRight()
         bv.setArray(b)
@@ -191,6 +236,8 @@ class PressureSolver:
             # next step's matrix (0.75 kB a particle in 3D)
             self.ksp.reset()
             self._n = None
+            csr = None
+        self._held = csr  # the arrays under the matrix the KSP holds (the last one's are let go)
         # the true residual and the hand-back count as solve: the step's phases add up to its wall time
         info = SolveInfo(its, float(true_res), int(reason), t1 - t0, time.perf_counter() - t1, n_global)
         if reason < 0:

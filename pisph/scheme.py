@@ -469,7 +469,7 @@ class ISPHStep:
         if self.correction_in_ppe:
             dom.refresh_array(self.lcorr, n)
         self._tic("ppe_assembly", t0)
-        sol, sinfo = self.solver.solve(indptr, cols, vals, b, st.p[u], n_glob)
+        sol, sinfo = self.solver.solve(indptr, cols, vals, b, st.p[u], n_glob, row_start)
         t_solved = time.perf_counter()  # what follows, the pressure handed to the particles, is correction
         self.timings["petsc_setup"] = self.timings.get("petsc_setup", 0.0) + sinfo.setup_s
         self.timings["petsc_solve"] = self.timings.get("petsc_solve", 0.0) + sinfo.solve_s

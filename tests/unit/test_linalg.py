@@ -63,3 +63,28 @@ def test_invalidate_forces_a_fresh_preconditioner():
     x_kept, _ = a_solver.solve(indptr, cols, vals, b, np.zeros(n), n)
     x_new, _ = PressureSolver(cfg(10), dim=2).solve(indptr, cols, vals, b, np.zeros(n), n)
     np.testing.assert_array_equal(x_kept, x_new)
+
+
+def test_split_rows_keeps_every_entry_in_its_block():
+    """A rank's rows split into PETSc's owned-column block (numbered from the first owned column) and the
+    rest (global columns): together the same matrix, each block's rows still in column order."""
+    from pisph.linalg import split_rows
+
+    rng = np.random.default_rng(5)
+    n, n_global, lo = 40, 130, 50
+    dense = np.zeros((n, n_global))
+    for r in range(n):
+        cols = rng.choice(n_global, size=rng.integers(1, 12), replace=False)
+        dense[r, cols] = rng.normal(size=cols.size)
+    rows, cols = np.nonzero(dense)
+    indptr = np.searchsorted(rows, np.arange(n + 1)).astype(np.int32)
+    di, dj, dv, oi, oj, ov = split_rows(indptr, cols.astype(np.int32), dense[rows, cols], lo, lo + n)
+    again = np.zeros_like(dense)
+    for r in range(n):
+        d, o = slice(di[r], di[r + 1]), slice(oi[r], oi[r + 1])
+        assert np.all((dj[d] >= 0) & (dj[d] < n)) and np.all((oj[o] < lo) | (oj[o] >= lo + n))
+        assert np.all(np.diff(dj[d]) > 0) and np.all(np.diff(oj[o]) > 0)
+        again[r, lo + dj[d]] += dv[d]
+        again[r, oj[o]] += ov[o]
+    np.testing.assert_array_equal(again, dense)
+    assert di.dtype == oi.dtype == np.int32 and dj.dtype == oj.dtype == np.int32

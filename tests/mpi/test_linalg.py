@@ -1,0 +1,32 @@
+"""The PPE solver over ranks: each rank hands PETSc its own rows (``linalg.split_rows``)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from decomposition.parallel import ParallelDomain
+from pisph.linalg import PressureSolver
+
+from ..unit.test_linalg import cfg, poisson_1d
+from .conftest import MPI_COMM
+
+
+def test_distributed_matrix_solves_as_the_serial_one():
+    """The same tridiagonal system, its rows in uneven blocks over the ranks, is solved to numpy's
+    answer with Jacobi and BoomerAMG (a wrong first row, 0 on every rank, fails it: checked). A middle
+    rank's rows hold entries both sides of its own columns."""
+    n = 301
+    indptr, cols, vals, a = poisson_1d(n, 0.03)
+    b = np.cos(np.arange(n) * 0.1)
+    exact = np.linalg.solve(a, b)
+    rank, size = MPI_COMM.rank, MPI_COMM.size
+    cuts = np.round(np.linspace(0, n, size + 1) ** 1.1 / n ** 0.1).astype(int)  # uneven blocks
+    lo, hi = cuts[rank], cuts[rank + 1]
+    mine = indptr[lo: hi + 1] - indptr[lo]
+    k = slice(indptr[lo], indptr[hi])
+    dom = ParallelDomain(np.zeros(3), np.ones(3), np.zeros(3, bool), 0.1, MPI_COMM)
+    for pc in ("jacobi", "hypre"):
+        solver = PressureSolver(cfg(1, pc), dom, dim=3)
+        x, info = solver.solve(mine, cols[k], vals[k], b[lo:hi], np.zeros(hi - lo), n, int(lo))
+        np.testing.assert_allclose(x, exact[lo:hi], rtol=0, atol=1e-7 * np.abs(exact).max())
+        assert info.residual < 1e-8
