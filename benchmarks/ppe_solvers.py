@@ -138,8 +138,8 @@ def capture(name: str, quick: bool) -> dict:
         renumbered[0] += 1
         invalidate()
 
-    def recorded_solve(indptr, cols, vals, b, x0, n_global):
-        x, info = solve(indptr, cols, vals, b, x0, n_global)
+    def recorded_solve(indptr, cols, vals, b, x0, n_global, row_start=0):
+        x, info = solve(indptr, cols, vals, b, x0, n_global, row_start)
         if recording[0]:
             seq.append({"indptr": indptr.copy(), "cols": cols.copy(), "vals": vals.copy(), "b": b.copy(),
                         "x0": x0.copy(), "n": int(n_global), "renumbered": renumbered[0] > 0,

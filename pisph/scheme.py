@@ -240,10 +240,13 @@ class ISPHStep:
         self._tic("forces", t0)  # the free surface (and L where the PPE pass does not make it)
         sinfo, n_glob, t0 = self._pressure(st, wk, fs, n_fs, pin, dt)
         self._correct(st, wk, fs, dt)
-        info = self._finish(st, wk, dt)
+        info, t_rebuild = self._finish(st, wk, dt)
         info.iterations, info.residual, info.n_unknowns = sinfo.iterations, sinfo.residual, n_glob
         info.n_surface, info.rebuilds = n_fs, self.rebuilds
-        self._tic("correction", t0)
+        # the lists rebuilt for the open boundaries' or the erosion's new particles are neighbour work: in
+        # the demo flume they are a tenth of the step, which "correction" used to hide
+        self._tic("correction", t0 + t_rebuild)
+        self.timings["neighbours"] += t_rebuild
         return info
 
     def _skin_used(self, st, mid: bool = False) -> bool:
@@ -508,8 +511,9 @@ class ISPHStep:
             self.domain.refresh(st, ("x", "u"))
             shifting.shift(self, st, fs)
 
-    def _finish(self, st, wk: Work, dt) -> StepInfo:
-        """Guards and the next dt (step 12)."""
+    def _finish(self, st, wk: Work, dt) -> tuple[StepInfo, float]:
+        """Guards and the next dt (step 12), then erosion and the open boundaries; with the time spent
+        rebuilding the lists when these changed the particles."""
         dom, case, mv = self.domain, self.case, self.moving
         st.t += dt
         st.step += 1
@@ -530,18 +534,22 @@ class ISPHStep:
                                   f"step {st.step}, t = {st.t:.6g} s (max |u| = {umax:.3g} m/s, "
                                   f"max |a| = {amax:.3g} m/s^2): the run is unstable")
         eroded = self.erosion is not None and self.erosion.erode(st, self)
+        rebuild = eroded
         if self.openbc is not None:
             skin_used = self._skin_used(st) or eroded
-            if self.openbc.exchange(st, force=skin_used) or skin_used:
-                self.rebuild(st)  # particles entered, left or changed kind: new rows and neighbour lists
+            # particles entered, left or changed kind: new rows and neighbour lists
+            rebuild = self.openbc.exchange(st, force=skin_used) or skin_used
             self.skin_checked = True  # the next step need not check again before it moves anything
-        elif eroded:
+        t_rebuild = 0.0
+        if rebuild:
+            t = time.perf_counter()
             self.rebuild(st)
+            t_rebuild = time.perf_counter() - t
         if eroded:
             self.erosion.update_normals(st, self)
         info = StepInfo()
         info.umax = umax
-        return info
+        return info, t_rebuild
 
 
 def list_cell(h: float, dx: float) -> float:
