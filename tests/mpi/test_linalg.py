@@ -30,3 +30,22 @@ def test_distributed_matrix_solves_as_the_serial_one():
         x, info = solver.solve(mine, cols[k], vals[k], b[lo:hi], np.zeros(hi - lo), n, int(lo))
         np.testing.assert_allclose(x, exact[lo:hi], rtol=0, atol=1e-7 * np.abs(exact).max())
         assert info.residual < 1e-8
+
+
+def test_kept_preconditioner_over_ranks_solves_each_new_matrix():
+    """BoomerAMG kept for 4 solves over the ranks (the KSP holds the last matrix, and the arrays PETSc
+    adopted for it, between solves): each step's own system is solved to numpy's answer."""
+    n = 240
+    rank, size = MPI_COMM.rank, MPI_COMM.size
+    lo, hi = rank * n // size, (rank + 1) * n // size
+    dom = ParallelDomain(np.zeros(3), np.ones(3), np.zeros(3, bool), 0.1, MPI_COMM)
+    solver = PressureSolver(cfg(4, "hypre"), dom, dim=3)
+    x0 = np.zeros(hi - lo)
+    for step in range(6):
+        indptr, cols, vals, a = poisson_1d(n, 0.02 * step)
+        b = np.sin(np.arange(n) * 0.05 + step)
+        exact = np.linalg.solve(a, b)
+        k = slice(indptr[lo], indptr[hi])
+        x, info = solver.solve(indptr[lo: hi + 1] - indptr[lo], cols[k], vals[k], b[lo:hi], x0, n, lo)
+        np.testing.assert_allclose(x, exact[lo:hi], rtol=0, atol=1e-7 * np.abs(exact).max())
+        x0 = x
