@@ -101,9 +101,9 @@ ROWS_PER_TASK = 256
 
 @njit(parallel=True, cache=True, fastmath=FASTMATH)
 def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h, dwfac, eta2, moment, skip,
-          det_min, lcorr, raw_ptr, raw_col, raw_val, nnz, b, overflow):
+          det_min, lcorr_out, raw_ptr, raw_col, raw_val, nnz, b, overflow):
     """The rows of the list's rows ``query[a]`` that are unknowns (``rowpos[a]`` >= 0, the PPE row), and the
-    correction matrix L of every list row into ``lcorr`` unless it is None (``assemble``); the consistent
+    correction matrix L of every list row into ``lcorr_out`` unless it is None (``assemble``); the consistent
     correction where ``moment`` is not None (numba compiles the pass without what is None).
     Each row in two loops: the weights a_ij of all its pairs (and L's sums), with no branch, then the
     columns (``_columns``), which branch on each neighbour's kind. The first loop stores the weights, so it
@@ -123,12 +123,12 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h
         longest = max(longest, offsets[a + 1] - offsets[a])
     n_tasks = (query.size + ROWS_PER_TASK - 1) // ROWS_PER_TASK
     weights = np.empty((n_tasks, longest))
-    msum = np.zeros((query.size if lcorr is not None else 1, 6))
+    msum = np.zeros((query.size if lcorr_out is not None else 1, 6))
     three = dim == 3
     for task in prange(n_tasks):
         for a in range(task * ROWS_PER_TASK, min((task + 1) * ROWS_PER_TASK, query.size)):
             r = rowpos[a]
-            if r < 0 and lcorr is None:
+            if r < 0 and lcorr_out is None:
                 continue
             i = query[a]
             lo = offsets[a]
@@ -152,7 +152,7 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h
                 r2 = d0 * d0 + d1 * d1 + d2 * d2
                 rr = np.sqrt(r2)
                 f = grad_factor(rr, h_inv, dwfac) * vol_l[j]
-                if lcorr is not None:
+                if lcorr_out is not None:
                     m0 -= f * d0 * d0
                     m1 -= f * d0 * d1
                     m2 -= f * d0 * d2
@@ -163,7 +163,7 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h
                 if moment is not None:
                     aij -= f * (q0 * d0 + q1 * d1 + q2 * d2)
                 weights[task, k - lo] = aij
-            if lcorr is not None:
+            if lcorr_out is not None:
                 msum[a, 0] = m0
                 msum[a, 1] = m1
                 msum[a, 2] = m2
@@ -173,8 +173,8 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h
             if r >= 0:
                 _columns(col, off, fix, rhs_v[r], i, indices, lo, hi, weights, task, raw_ptr[r],
                          raw_ptr[r + 1], raw_col, raw_val, nnz, b, r, overflow)
-    if lcorr is not None:
-        _inverses(msum, query, dim, det_min, lcorr)
+    if lcorr_out is not None:
+        _inverses(msum, query, dim, det_min, lcorr_out)
 
 
 @njit(parallel=True, cache=True)

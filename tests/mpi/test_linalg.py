@@ -11,7 +11,7 @@ from ..unit.test_linalg import cfg, poisson_1d
 from .conftest import MPI_COMM
 
 
-def test_distributed_matrix_solves_as_the_serial_one():
+def test_distributed_matrix_solves_the_system():
     """The same tridiagonal system, its rows in uneven blocks over the ranks, is solved to numpy's
     answer with Jacobi and BoomerAMG (a wrong first row, 0 on every rank, fails it: checked). A middle
     rank's rows hold entries both sides of its own columns."""
