@@ -5,13 +5,12 @@ particle set, or rank 0 alone holds it (a scene or a checkpoint, ``domain.build_
 takes its share at the first ``setup``; from then on a particle belongs to the rank whose RCB box holds
 it. A ghost is a copy of a particle of some rank
 (periodic images included, possibly of the rank's own particles) that lies within ``halo`` of this
-rank's box. All traffic is one ``Alltoallv`` of packed float64 buffers per exchange (integer fields up
-to 2^53 travel exactly).
+rank's box. All traffic is packed float64 buffers, one message per neighbouring rank and exchange
+(integer fields up to 2^53 travel exactly).
 """
 
 from __future__ import annotations
 
-import itertools
 import logging
 import time
 
@@ -20,12 +19,16 @@ from mpi4py import MPI
 from mpi4py.util import dtlib
 
 from .domain import Domain
+from .halo import extent, halo_sends, image_shifts
 
 log = logging.getLogger("pisph")
 
 _OPS = {"sum": MPI.SUM, "min": MPI.MIN, "max": MPI.MAX}
 _BINS = 256  # histogram bins per refinement pass of a cut
 _PASSES = 3  # cut resolution: box extent / 256^3
+#: pisph sends no other point-to-point messages, and PETSc and MPI-IO work on communicators of their own;
+#: successive exchanges between two ranks match in order, as MPI does not let messages overtake
+_HALO_TAG = 7
 
 
 class ParallelDomain(Domain):
@@ -216,11 +219,24 @@ class ParallelDomain(Domain):
             node[inner] = np.where(right, t["right"][k], t["left"][k])
 
     # -- exchanges ------------------------------------------------------------------------------
-    def _alltoallv(self, buf: np.ndarray, send_counts: np.ndarray, recv_counts: np.ndarray) -> np.ndarray:
+    def _exchange(self, buf: np.ndarray, send_counts: np.ndarray, recv_counts: np.ndarray) -> np.ndarray:
+        """The rows of ``buf`` (grouped by destination, ``send_counts`` each) to their ranks, and this rank's
+        rows from theirs, grouped by source rank: what ``Alltoallv`` does, but as messages to and from the
+        ranks that have something to exchange only, so that its cost follows the number of neighbours in
+        the bisection, not the number of ranks, as a collective's may."""
         ncomp = buf.shape[1] if buf.ndim == 2 else 1
         recv = np.empty((int(recv_counts.sum()), ncomp))
-        self.mpi_comm.Alltoallv([np.ascontiguousarray(buf, np.float64), send_counts * ncomp, MPI.DOUBLE],
-                                [recv, recv_counts * ncomp, MPI.DOUBLE])
+        if ncomp == 0:
+            return recv
+        send = np.ascontiguousarray(buf, np.float64).reshape(-1, ncomp)
+        s_off = np.concatenate([[0], np.cumsum(send_counts)])
+        r_off = np.concatenate([[0], np.cumsum(recv_counts)])
+        comm = self.mpi_comm
+        reqs = [comm.Irecv(recv[r_off[r]:r_off[r + 1]], source=int(r), tag=_HALO_TAG)
+                for r in np.flatnonzero(recv_counts)]
+        reqs += [comm.Isend(send[s_off[r]:s_off[r + 1]], dest=int(r), tag=_HALO_TAG)
+                 for r in np.flatnonzero(send_counts)]
+        MPI.Request.Waitall(reqs)
         return recv
 
     def _counts_to(self, dest: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -241,7 +257,7 @@ class ParallelDomain(Domain):
         send, recv = self._counts_to(dest[go])
         names = list(state.arrays())
         packed = np.hstack([_as_columns(getattr(state, nm)[go]) for nm in names])
-        got = self._alltoallv(packed, send, recv)
+        got = self._exchange(packed, send, recv)
         stay = np.flatnonzero(~leave)
         col = 0
         for nm in names:
@@ -255,28 +271,13 @@ class ParallelDomain(Domain):
     def _build_halo(self, state) -> None:
         n, dim = state.n_owned, state.dim
         x = state.x[:n]
-        inf = np.full(dim, np.inf)
-        ext = self.allgather((x.min(axis=0), x.max(axis=0)) if n else (inf, -inf))  # an empty rank gets none
-        box_lo = np.array([e[0] for e in ext]) - self.halo
-        box_hi = np.array([e[1] for e in ext]) + self.halo
-        L = self.hi - self.lo
-        per_axis = [(0.0, -1.0, 1.0) if self.periodic[ax] else (0.0,) for ax in range(dim)]
-        dests, idx, shifts = [], [], []
-        for combo in itertools.product(*per_axis):
-            s = np.asarray(combo) * L
-            y = x + s
-            for r in range(self.size):
-                if r == self.rank and not np.any(s != 0):
-                    continue
-                hit = np.flatnonzero(np.all((y > box_lo[r]) & (y < box_hi[r]), axis=1))
-                dests.append(np.full(hit.size, r, np.int64))
-                idx.append(hit)
-                shifts.append(np.broadcast_to(s, (hit.size, dim)))
-        dest = np.concatenate(dests) if dests else np.empty(0, np.int64)
-        order = np.argsort(dest, kind="stable")
-        self._send_idx = np.concatenate(idx)[order] if idx else np.empty(0, np.int64)
-        self._send_shift = np.concatenate(shifts)[order] if shifts else np.empty((0, dim))
-        self._send_counts, self._recv_counts = self._counts_to(dest[order])
+        mine = np.concatenate(extent(x))  # inf and -inf on an empty rank: it gets no ghosts
+        ext = np.empty((self.size, 2 * dim))
+        self.mpi_comm.Allgather(mine, ext)
+        dest, self._send_idx, self._send_shift = halo_sends(
+            x, ext[:, :dim] - self.halo, ext[:, dim:] + self.halo, self.rank,
+            image_shifts(self.periodic, self.hi - self.lo))
+        self._send_counts, self._recv_counts = self._counts_to(dest)
 
     def refresh(self, state, names) -> None:
         t0 = time.perf_counter()
@@ -289,7 +290,7 @@ class ParallelDomain(Domain):
             if nm == "x":
                 c = c + self._send_shift
             cols.append(c)
-        got = self._alltoallv(np.hstack(cols) if cols else np.empty((0, 0)), self._send_counts,
+        got = self._exchange(np.hstack(cols) if cols else np.empty((0, 0)), self._send_counts,
                               self._recv_counts)
         col = 0
         for a in arrays:
@@ -300,7 +301,7 @@ class ParallelDomain(Domain):
 
     def refresh_array(self, a: np.ndarray, n_owned: int) -> None:
         t0 = time.perf_counter()
-        got = self._alltoallv(_as_columns(a[self._send_idx]), self._send_counts, self._recv_counts)
+        got = self._exchange(_as_columns(a[self._send_idx]), self._send_counts, self._recv_counts)
         a[n_owned:] = got.reshape((got.shape[0],) + a.shape[1:])
         self.timings["halo"] += time.perf_counter() - t0
 

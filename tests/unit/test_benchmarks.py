@@ -64,6 +64,14 @@ def test_scaling_benchmark_quick(tmp_path):
         assert all(0 <= r[k] <= 1 for k in ("halo_share", "assembly_share", "petsc_share"))
 
 
+def test_halo_selection_benchmark_quick(tmp_path):
+    """The middle rank of a 2 x 2 x 2 and a 3 x 3 x 3 bisection sends ghosts to its 7 and 26 neighbours,
+    the same ghosts as testing every rank gives."""
+    results = _quick(tmp_path, "halo_selection.py")["results"]
+    assert [(r["ranks"], r["destinations"]) for r in results] == [(8, 7), (27, 26)]
+    assert all(r["same_ghosts"] and r["ghosts_sent"] > 0 for r in results)
+
+
 def test_stability_benchmark_quick(tmp_path):
     """A resting tank stays at rest for 0.1 s with either source: no stop, pressure within 2 % of
     hydrostatic (the verification case's tolerance), drift under half a spacing. The coarse dam break
