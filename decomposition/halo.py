@@ -2,9 +2,9 @@
 by the halo, and a ghost is one of this rank's particles (shifted by a periodic image or not) inside it.
 
 Only the (image, rank) pairs whose halo box meets this rank's own extent are tested, and each test is one
-numba pass: the number of pairs a rank tests is its number of neighbours in the bisection (at most 26
-boxes in 3D), not the number of ranks. Testing every rank with numpy cost 3 ms per rank for 50 000
-particles here, so 0.24 s a rebuild on 64 ranks (``benchmarks/halo_selection.py``).
+numba pass: the number of pairs a rank tests is its number of neighbours in the bisection (26 for a box
+inside a regular 3D split), not the number of ranks. Testing every rank with numpy cost about 3 ms per
+rank for 50 000 particles here, 0.19 s a rebuild on 64 ranks (``benchmarks/halo_selection.py``).
 """
 
 from __future__ import annotations
@@ -36,8 +36,8 @@ def _inside(x, shift, lo, hi, axes, out):
 
 @njit(cache=True)
 def extent(x):
-    """(lower corner, upper corner) of the points, one pass (numpy's min and max along axis 0 of an (n, 3)
-    array took 3 ms each for 50 000 points here); inf and -inf for none."""
+    """(lower corner, upper corner) of the points in one pass (numpy's min and max along axis 0 of an (n, 3)
+    array took a few ms each for 50 000 points here); inf and -inf for none."""
     dim = x.shape[1]
     lo = np.full(dim, np.inf)
     hi = np.full(dim, -np.inf)

@@ -17,21 +17,21 @@ def _ids(st, idx, limit=8) -> str:
     return ", ".join(str(int(v)) for v in g) + more
 
 
-def _collective(domain, message: str | None) -> None:
-    """Raise on every rank if any rank found a problem (a rank raising alone would leave the others
-    waiting in the next exchange); the message is the first rank's that has one."""
+def raise_on_any_rank(domain, message: str | None, error: type[Exception] = SimulationError) -> None:
+    """Raise ``error`` on every rank if any rank found a problem (a rank raising alone would leave the
+    others waiting in the next exchange); the message is the first rank's that has one."""
     if domain.size == 1:
         if message:
-            raise SimulationError(message)
+            raise error(message)
         return
     if domain.allreduce(int(message is not None), "max"):  # the messages travel only on failure
-        raise SimulationError(next(m for m in domain.allgather(message) if m))
+        raise error(next(m for m in domain.allgather(message) if m))
 
 
 def check_finite(st, rows: np.ndarray, domain) -> None:
     message = None
     if all_finite(rows, st.x, st.u, st.p):  # one pass; numpy below only to name what went wrong
-        _collective(domain, None)
+        raise_on_any_rank(domain, None)
         return
     for name in ("x", "u", "p"):
         a = getattr(st, name)[rows]
@@ -40,7 +40,7 @@ def check_finite(st, rows: np.ndarray, domain) -> None:
             idx = rows[np.flatnonzero(bad)]
             message = f"non-finite {name} at step {st.step}, t = {st.t:.6g} s, particle ids {_ids(st, idx)}"
             break
-    _collective(domain, message)
+    raise_on_any_rank(domain, message)
 
 
 def check_inside(st, domain, margin: float) -> None:
@@ -51,7 +51,7 @@ def check_inside(st, domain, margin: float) -> None:
         message = (f"{idx.size} particle(s) left the domain at step {st.step}, t = {st.t:.6g} s: "
                    f"ids {_ids(st, idx)}; first at x = {np.array2string(x, precision=4)}, "
                    f"domain {domain.lo} .. {domain.hi}")
-    _collective(domain, message)
+    raise_on_any_rank(domain, message)
 
 
 def kinetic_energy(st, rows) -> float:

@@ -11,7 +11,7 @@ import numpy as np
 
 from . import freesurface, integrate, kinds, neighbours, operators, ppe, shifting, timestep, viscosity
 from .boundaries import walls
-from .diagnostics import SimulationError, check_finite, check_inside
+from .diagnostics import SimulationError, check_finite, check_inside, raise_on_any_rank
 from .kernel import factors, w_array
 
 SKIN = 0.25  # the largest Verlet skin in dx (the halo's width allows for it); see ``next_skin``
@@ -167,9 +167,7 @@ class ISPHStep:
             message = (f"{bad.size} dummy particle(s) without their parent wall particle on rank "
                        f"{self.domain.rank} or in its halo, e.g. gid {int(st.gid[bad[0]])} "
                        f"(parent gid {int(st.parent_gid[bad[0]])})")
-        messages = [m for m in self.domain.allgather(message) if m]
-        if messages:  # on every rank, or the others would wait in the next exchange
-            raise ValueError(messages[0])
+        raise_on_any_rank(self.domain, message, ValueError)  # its message travels only then
         self.lcorr = np.broadcast_to(np.eye(self.dim), (st.n, self.dim, self.dim)).copy()
         # laminar runs read no stress: a placeholder, not 9 doubles a particle
         self.tau = np.zeros((st.n if self.sps or self.wall_function else 1, self.dim, self.dim))
