@@ -39,11 +39,15 @@ def test_scour_starts_beside_the_pile_and_is_deepest_upstream(demo):
 
 
 def test_deposition_behind_the_pile(demo):
-    """The eroded sediment settles in the pile's wake: the bed behind the pile, on its centreline, rises by
-    at least a particle layer (the deposition zone of the paper's Fig. 11), and nowhere in front of it."""
+    """The eroded sediment settles in the pile's wake: the bed in its shadow (one diameter behind it, within
+    D/2 of the centreline) rises by at least a particle layer (the deposition zone of the paper's Fig. 11),
+    and nowhere in front of it. Where in the shadow the deposit lies follows the shedding wake, which is
+    chaotic: the same code read 0.10 m on the centreline itself (the cells within dx of it) on one machine
+    and 0 there, 0.20 m elsewhere in the shadow, on another (AMD EPYC, 2026-12-22), so the centreline
+    alone is no test."""
     run, summary = demo
     dx = 0.05
-    assert summary["deposited_particles"] > 0 and summary["deposit_rear_centreline_m"] >= dx - 1e-9, summary
+    assert summary["deposited_particles"] > 0 and summary["deposit_behind_pile_m"] >= dx - 1e-9, summary
     axes, zb, _ = read_bed(bed_maps(run)[-1])
     X = np.meshgrid(*axes, indexing="ij")[0]
     assert np.nanmax(np.where(X < 1.0 - 0.3, zb, np.nan)) <= 0.0  # nothing settles upstream of the pile
