@@ -20,6 +20,7 @@ from mpi4py.util import dtlib
 
 from .domain import Domain
 from .halo import extent, halo_sends, image_shifts
+from .rcb import box_extents, box_histograms
 
 log = logging.getLogger("pisph")
 
@@ -138,7 +139,7 @@ class ParallelDomain(Domain):
         """Weighted RCB: split the ranks of each box in two halves along the box's longest axis, at the
         coordinate below which the left half's share of the weight lies (histogram refinement, one
         allreduce per pass and tree level for all boxes of the level)."""
-        n, dim = state.n_owned, state.dim
+        n = state.n_owned
         x = state.x[:n]
         w = np.asarray(self.weight(state), float)
         nodes = [_node(0, self.size)]
@@ -148,56 +149,47 @@ class ParallelDomain(Domain):
             split = [k for k in level if nodes[k]["r1"] - nodes[k]["r0"] > 1]
             if not split:
                 break
-            ext_lo = np.full((len(split), dim), np.inf)
-            ext_hi = np.full((len(split), dim), -np.inf)
-            for s, k in enumerate(split):
-                sel = x[assign == k]
-                if sel.shape[0]:
-                    ext_lo[s], ext_hi[s] = sel.min(axis=0), sel.max(axis=0)
+            sid = np.full(len(nodes), -1, np.int64)
+            sid[split] = np.arange(len(split))
+            box = sid[assign]  # each particle's box among those split at this level, -1 for none
+            ext_lo, ext_hi = box_extents(x, box, len(split))
             ext_lo = self.allreduce_array(ext_lo, "min")
             ext_hi = self.allreduce_array(ext_hi, "max")
-            axes = [int(np.argmax(np.where(np.isfinite(ext_hi[s] - ext_lo[s]), ext_hi[s] - ext_lo[s], -1.0)))
-                    for s in range(len(split))]
-            cuts = self._cuts(x, w, assign, split, axes, ext_lo, ext_hi, nodes)
-            nxt = []
+            span = ext_hi - ext_lo
+            axes = np.argmax(np.where(np.isfinite(span), span, -1.0), axis=1)
+            cuts = self._cuts(x, w, box, axes, ext_lo, ext_hi, [nodes[k] for k in split])
+            kids = np.empty((len(split), 2), np.int64)
             for s, k in enumerate(split):
                 nd = nodes[k]
                 half = nd["r0"] + (nd["r1"] - nd["r0"]) // 2
-                ax, cut = axes[s], cuts[s]
-                left, right = len(nodes), len(nodes) + 1
+                kids[s] = len(nodes), len(nodes) + 1
                 nodes += [_node(nd["r0"], half), _node(half, nd["r1"])]
-                nd.update(axis=ax, cut=cut, kids=(left, right))
-                mine = assign == k
-                assign[mine] = np.where(x[mine, ax] < cut, left, right)
-                nxt += [left, right]
-            level = nxt
+                nd.update(axis=int(axes[s]), cut=float(cuts[s]), kids=(int(kids[s, 0]), int(kids[s, 1])))
+            moving = np.flatnonzero(box >= 0)
+            b = box[moving]
+            assign[moving] = np.where(x[moving, axes[b]] < cuts[b], kids[b, 0], kids[b, 1])
+            level = kids.ravel().tolist()
         return self._tree_arrays(nodes)
 
-    def _cuts(self, x, w, assign, split, axes, ext_lo, ext_hi, nodes) -> list[float]:
-        lo = np.array([ext_lo[s, axes[s]] for s in range(len(split))])
-        hi = np.array([ext_hi[s, axes[s]] for s in range(len(split))])
-        frac = np.array([((nodes[k]["r1"] - nodes[k]["r0"]) // 2) / (nodes[k]["r1"] - nodes[k]["r0"])
-                         for k in split])
-        below = np.zeros(len(split))  # weight of the box below the current bracket
+    def _cuts(self, x, w, box, axes, ext_lo, ext_hi, split_nodes) -> np.ndarray:
+        """Each box's cut: its weight histogram along its axis, refined ``_PASSES`` times round the bin
+        where the left half's share falls (``rcb.box_histograms``, one pass over the particles each)."""
+        rows = np.arange(len(split_nodes))
+        lo, hi = ext_lo[rows, axes].copy(), ext_hi[rows, axes].copy()
+        frac = np.array([((nd["r1"] - nd["r0"]) // 2) / (nd["r1"] - nd["r0"]) for nd in split_nodes])
+        below = np.zeros(rows.size)  # weight of the box below the current bracket
         total = None
         for _ in range(_PASSES):
-            hist = np.zeros((len(split), _BINS))
-            for s, k in enumerate(split):
-                sel = assign == k
-                if hi[s] > lo[s]:
-                    hist[s] = np.histogram(x[sel, axes[s]], bins=_BINS, range=(lo[s], hi[s]),
-                                           weights=w[sel])[0]
-            hist = self.allreduce_array(hist, "sum")
+            hist = self.allreduce_array(box_histograms(x, w, box, axes, lo, hi, _BINS), "sum")
             if total is None:
                 total = hist.sum(axis=1)
-            for s in range(len(split)):
+            for s in range(rows.size):
                 cum = below[s] + np.cumsum(hist[s])
-                b = int(np.searchsorted(cum, frac[s] * total[s]))
-                b = min(b, _BINS - 1)
+                b = min(int(np.searchsorted(cum, frac[s] * total[s])), _BINS - 1)
                 width = (hi[s] - lo[s]) / _BINS
                 below[s] = cum[b] - hist[s, b]
                 lo[s], hi[s] = lo[s] + b * width, lo[s] + (b + 1) * width
-        return [float(0.5 * (lo[s] + hi[s])) for s in range(len(split))]
+        return 0.5 * (lo + hi)
 
     def _tree_arrays(self, nodes) -> dict:
         return {"axis": np.array([nd["axis"] for nd in nodes], np.int64),
