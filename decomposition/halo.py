@@ -4,7 +4,7 @@ by the halo, and a ghost is one of this rank's particles (shifted by a periodic 
 Only the (image, rank) pairs whose halo box meets this rank's own extent are tested, and each test is one
 numba pass: the number of pairs a rank tests is its number of neighbours in the bisection (26 for a box
 inside a regular 3D split), not the number of ranks. Testing every rank with numpy cost about 3 ms per
-rank for 50 000 particles here, 0.19 s a rebuild on 64 ranks (``benchmarks/halo_selection.py``).
+rank for 50 000 particles here, 0.19 s a rebuild on 64 ranks (``benchmarks/many_ranks.py``).
 """
 
 from __future__ import annotations

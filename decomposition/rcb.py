@@ -1,7 +1,8 @@
 """The bisection's per-particle passes, for every box of a tree level at once (numba): each particle is
 visited once per pass, not once per box, so a level's cost does not grow with its number of boxes. Looping
-over the boxes with a numpy mask each made one rank's bisection take 1.0 s on 256 ranks and 2.9 s on
-1 024 for 50 000 particles here (the start of a run and every rebalance)."""
+over the boxes with a numpy mask each made one rank's bisection take 0.51 s on 256 ranks and 1.7 s on
+1 024 for 50 000 particles here, at the start of a run and at every rebalance; 0.05 and 0.10 s now
+(``benchmarks/many_ranks.py``)."""
 
 from __future__ import annotations
 

@@ -64,12 +64,14 @@ def test_scaling_benchmark_quick(tmp_path):
         assert all(0 <= r[k] <= 1 for k in ("halo_share", "assembly_share", "petsc_share"))
 
 
-def test_halo_selection_benchmark_quick(tmp_path):
+def test_many_ranks_benchmark_quick(tmp_path):
     """The middle rank of a 2 x 2 x 2 and a 3 x 3 x 3 bisection sends ghosts to its 7 and 26 neighbours,
-    the same ghosts as testing every rank gives."""
-    results = _quick(tmp_path, "halo_selection.py")["results"]
+    the same ghosts as testing every rank gives; the bisection for 4 and 16 ranks has as many leaves."""
+    report = _quick(tmp_path, "many_ranks.py")
+    results = report["halo_selection"]
     assert [(r["ranks"], r["destinations"]) for r in results] == [(8, 7), (27, 26)]
     assert all(r["same_ghosts"] and r["ghosts_sent"] > 0 for r in results)
+    assert [(r["ranks"], r["leaves"]) for r in report["bisection"]] == [(4, 4), (16, 16)]
 
 
 def test_stability_benchmark_quick(tmp_path):

@@ -13,7 +13,7 @@ from decomposition.halo import halo_sends, image_shifts
 
 # the selection before 2026-12-22, every rank and image tested with numpy: the benchmark's baseline
 _spec = importlib.util.spec_from_file_location(
-    "halo_selection", Path(__file__).resolve().parents[2] / "benchmarks" / "halo_selection.py")
+    "many_ranks", Path(__file__).resolve().parents[2] / "benchmarks" / "many_ranks.py")
 _bench = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_bench)
 every_rank = _bench.every_rank
