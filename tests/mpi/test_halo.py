@@ -55,6 +55,33 @@ def test_halo_gives_every_particle_its_serial_neighbours():
         np.testing.assert_array_equal(u, owner_u[int(g)])
 
 
+def test_ranks_far_apart_exchange_nothing():
+    """A long channel cut into slabs along x: ranks two slabs apart send each other nothing (the halo
+    talks to neighbours only), and every particle still has its serial neighbours. On 2 ranks the slabs
+    touch, and only the neighbour sets are checked."""
+    lo, hi, periodic = np.zeros(3), np.array([3.0, 0.2, 0.2]), np.zeros(3, bool)
+    rng = np.random.default_rng(11)
+    x = lo + (hi - lo) * rng.random((3000, 3))
+
+    def long_cloud():
+        return new_state(3, x.copy(), np.full(x.shape[0], kinds.FLUID, np.int8), np.ones(x.shape[0]),
+                         np.full(x.shape[0], 1000.0))
+
+    serial = long_cloud()
+    Domain(lo, hi, periodic, HALO).setup(serial)
+    want = neighbour_sets(serial, HALO)
+    par = long_cloud()
+    dom = ParallelDomain(lo, hi, periodic, HALO, MPI_COMM)
+    dom.setup(par)
+    for g, nbrs in neighbour_sets(par, HALO).items():
+        assert nbrs == want[g], f"rank {MPI_COMM.rank}: particle {g} has {len(nbrs)} neighbours, " \
+                                f"serially {len(want[g])}"
+    sends = np.array(MPI_COMM.allgather(dom._send_counts))
+    if MPI_COMM.size >= 3:
+        off_diagonal = sends[~np.eye(MPI_COMM.size, dtype=bool)]
+        assert np.any(off_diagonal == 0) and np.any(off_diagonal > 0), sends
+
+
 def test_migration_keeps_every_particle_once():
     st = cloud(seed=4)
     n_global = st.n_owned
