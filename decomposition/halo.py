@@ -14,6 +14,8 @@ import itertools
 import numpy as np
 from numba import njit
 
+from .rcb import box_extents
+
 
 @njit(cache=True)
 def _inside(x, shift, lo, hi, axes, out):
@@ -34,21 +36,11 @@ def _inside(x, shift, lo, hi, axes, out):
     return m
 
 
-@njit(cache=True)
-def extent(x):
-    """(lower corner, upper corner) of the points in one pass (numpy's min and max along axis 0 of an (n, 3)
-    array took a few ms each for 50 000 points here); inf and -inf for none."""
-    dim = x.shape[1]
-    lo = np.full(dim, np.inf)
-    hi = np.full(dim, -np.inf)
-    for i in range(x.shape[0]):
-        for d in range(dim):
-            v = x[i, d]
-            if v < lo[d]:
-                lo[d] = v
-            if v > hi[d]:
-                hi[d] = v
-    return lo, hi
+def extent(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lower corner, upper corner) of the points in one numba pass (numpy's min and max along axis 0 of an
+    (n, 3) array took a few ms each for 50 000 points here); inf and -inf for none."""
+    lo, hi = box_extents(x, np.zeros(x.shape[0], np.int64), 1)
+    return lo[0], hi[0]
 
 
 def image_shifts(periodic: np.ndarray, length: np.ndarray) -> np.ndarray:

@@ -36,18 +36,23 @@ def neighbour_sets(st, radius):
     return out
 
 
-def test_halo_gives_every_particle_its_serial_neighbours():
-    radius = HALO
-    serial = cloud()
-    Domain(LO, HI, PERIODIC, HALO).setup(serial)
-    want = neighbour_sets(serial, radius)
-    par = cloud()
-    dom = ParallelDomain(LO, HI, PERIODIC, HALO, MPI_COMM)
+def split_as_serial(make, lo, hi, periodic):
+    """The same cloud (``make()``) on the serial and the MPI domain: every owned particle of the MPI one
+    has its serial neighbours within the halo. Returns (serial state, MPI state, MPI domain)."""
+    serial = make()
+    Domain(lo, hi, periodic, HALO).setup(serial)
+    want = neighbour_sets(serial, HALO)
+    par = make()
+    dom = ParallelDomain(lo, hi, periodic, HALO, MPI_COMM)
     dom.setup(par)
-    got = neighbour_sets(par, radius)
-    for g, nbrs in got.items():
+    for g, nbrs in neighbour_sets(par, HALO).items():
         assert nbrs == want[g], f"rank {MPI_COMM.rank}: particle {g} has {len(nbrs)} neighbours, " \
                                 f"serially {len(want[g])}"
+    return serial, par, dom
+
+
+def test_halo_gives_every_particle_its_serial_neighbours():
+    serial, par, _ = split_as_serial(cloud, LO, HI, PERIODIC)
     # the ghosts carry every field: velocities equal the owners'
     n = serial.n_owned
     owner_u = {int(g): u for g, u in zip(serial.gid[:n], serial.u[:n], strict=True)}
@@ -67,15 +72,7 @@ def test_ranks_far_apart_exchange_nothing():
         return new_state(3, x.copy(), np.full(x.shape[0], kinds.FLUID, np.int8), np.ones(x.shape[0]),
                          np.full(x.shape[0], 1000.0))
 
-    serial = long_cloud()
-    Domain(lo, hi, periodic, HALO).setup(serial)
-    want = neighbour_sets(serial, HALO)
-    par = long_cloud()
-    dom = ParallelDomain(lo, hi, periodic, HALO, MPI_COMM)
-    dom.setup(par)
-    for g, nbrs in neighbour_sets(par, HALO).items():
-        assert nbrs == want[g], f"rank {MPI_COMM.rank}: particle {g} has {len(nbrs)} neighbours, " \
-                                f"serially {len(want[g])}"
+    _, _, dom = split_as_serial(long_cloud, lo, hi, periodic)
     sends = np.array(MPI_COMM.allgather(dom._send_counts))
     if MPI_COMM.size >= 3:
         off_diagonal = sends[~np.eye(MPI_COMM.size, dtype=bool)]
