@@ -3,6 +3,9 @@ is pushed (issue "Fast and accurate, shown").
 
 1. Resting tank (``tank``), each PPE source: spurious kinetic energy, pressure error and particle drift
    over time (the long 20 000-step run takes --t-end 40). Writes DIR/stability.json and .png.
+   dt pushed at rest (``dt``): the same tank, default source, with dt set by the body-force limit at
+   gravity numbers dt sqrt(|g| / h) from 0.0625 (the default) to 0.25, for each PPE Laplacian (eq. (13)
+   and the limited consistent one). Writes DIR/stability_dt.json and .png.
 2. Dam break through the impact on the far wall and the overturning wave (``dam_break``, dx = 0.03 m
    to t = 1.5 s, in a tank 4.5 m tall so that the jet up the far wall stays inside), each PPE source:
    mechanical energy (kinetic + potential) relative to the start, which viscosity and the impact may only
@@ -22,7 +25,7 @@ is pushed (issue "Fast and accurate, shown").
 A run that breaks must stop with a message saying where and when (pisph.diagnostics): it is recorded,
 never hidden.
 
-    .venv/bin/python benchmarks/stability.py [--tests tank,dam_break,cfl,cylinder]
+    .venv/bin/python benchmarks/stability.py [--tests tank,dt,dam_break,cfl,cylinder]
                                              [--case cases/hydrostatic_2d.toml] [--t-end 4] [--dam-t-end 1.5]
                                              [--cylinder-t-end 4] [--cylinder-dx 0.04] [--quick] [--out DIR]
 (DIR: benchmarks/results)
@@ -55,9 +58,10 @@ def _fluid(st) -> np.ndarray:
     return st.in_gid_order(st.kind[: st.n_owned] == kinds.FLUID)
 
 
-def run(case_file: str, variant: str, t_end: float) -> dict:
+def run(case_file: str, variant: str, t_end: float, extra: tuple[str, ...] = ()) -> dict:
     source, _, alpha = variant.partition(":")
     overrides = [f'scheme.ppe_source="{source}"'] + ([f"scheme.density_relaxation={alpha}"] if alpha else [])
+    overrides += list(extra)
     with tempfile.TemporaryDirectory() as tmp:
         case = load_case(ROOT / case_file, overrides=[f"output.dir={tmp + '/run'!r}", f"time.t_end={t_end}",
                                                       *overrides])
@@ -83,6 +87,23 @@ def run(case_file: str, variant: str, t_end: float) -> dict:
     scale = float(np.sum(st.mass[_fluid(st)]) * G * H)
     return {"case": case.name, "source": variant, "steps": len(t), "wall_s": time.perf_counter() - t0,
             "failure": failure, "t": t, "ke_rel": [k / scale for k in ke], "p_err": perr, "drift_dx": drift}
+
+
+#: the resting tank's dt sweep: body-force numbers dt sqrt(|g| / h), each Laplacian (``dt_sweep``)
+GRAVITY_NUMBERS = (0.0625, 0.09, 0.125, 0.18, 0.25)
+LAPLACIANS = ("eq13", "consistent")
+
+
+def dt_sweep(case_file: str, t_end: float, numbers=GRAVITY_NUMBERS) -> list[dict]:
+    """The resting tank with the default source at each ``time.gravity_number`` (dt_max lifted, so that it
+    sets dt) and each PPE Laplacian: how large a step still holds still water."""
+    out = []
+    for lap in LAPLACIANS:
+        for gn in numbers:
+            r = thin(run(case_file, "hs_ecs", t_end, (f"time.gravity_number={gn}", "time.dt_max=1.0",
+                                                      f'scheme.laplacian="{lap}"')))
+            out.append({**r, "laplacian": lap, "gravity_number": gn})
+    return out
 
 
 def thin(r: dict, n_max: int = 2000) -> dict:
@@ -214,7 +235,7 @@ def cylinder(variant: str, dx: float, t_end: float) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--tests", default="tank,dam_break,cfl,cylinder")
+    ap.add_argument("--tests", default="tank,dt,dam_break,cfl,cylinder")
     ap.add_argument("--case", default="cases/hydrostatic_2d.toml")
     ap.add_argument("--t-end", type=float, default=4.0)
     ap.add_argument("--dam-t-end", type=float, default=1.5)
@@ -236,6 +257,18 @@ def main() -> None:
                 print(f"{r['source']:18s} t = {r['t'][-1]:.2f} s  KE/(M g H) {r['ke_rel'][-1]:.2e}  p error "
                       f"{100 * np.mean(r['p_err'][-50:]):.2f} %  drift {r['drift_dx'][-1]:.2f} dx  {end}")
         _plot(results, a.out / "stability.png")
+    if "dt" in tests:
+        numbers = (0.0625, 0.18) if a.quick else GRAVITY_NUMBERS
+        sweep = dt_sweep(a.case, t_end, numbers)
+        (a.out / "stability_dt.json").write_text(json.dumps(
+            {"date": time.strftime("%Y-%m-%d %H:%M:%S"), "case": a.case, "runs": sweep}))
+        for r in sweep:
+            end = "ok" if r["failure"] is None else f"STOPPED: {r['failure'][:70]}"
+            print(f"tank {r['laplacian']:10s} gravity number {r['gravity_number']:.4g}: "
+                  f"t = {r['t'][-1]:.2f} s in {r['steps']} steps, max KE/(M g H) over the 2nd half "
+                  f"{r['max_ke_rel_second_half']:.1e}, max p error {100 * r['max_p_err']:.2f} %, "
+                  f"drift {r['drift_dx'][-1]:.2f} dx  {end}")
+        _plot_dt(sweep, a.out / "stability_dt.png")
     dx, dam_t, cfl_t, cfls = (0.06, 0.3, 0.2, (0.25, 1.0)) if a.quick else (0.03, a.dam_t_end, 0.6,
                                                                           (0.25, 0.5, 0.75, 1.0))
     report = {"date": time.strftime("%Y-%m-%d %H:%M:%S"), "dam_break": [], "cfl": []}
@@ -315,6 +348,25 @@ def _plot_violent(report, path):
         x.set_xlabel("t, s")
         x.legend(fontsize=7)
     fig.suptitle(f"benchmarks/stability.py, {report['date']}", fontsize=8)
+    _save(fig, path)
+
+
+def _plot_dt(sweep, path):
+    fig, ax = _axes(3)
+    for lap in LAPLACIANS:
+        rs = [r for r in sweep if r["laplacian"] == lap]
+        gn = [r["gravity_number"] for r in rs]
+        ok = ["o" if r["failure"] is None else "x" for r in rs]
+        for x, key in zip(ax, ("max_ke_rel_second_half", "max_p_err", "max_drift_dx"), strict=True):
+            line = x.semilogy(gn, [max(r[key] or 0.0, 1e-12) for r in rs], label=lap)[0]
+            for g, m, r in zip(gn, ok, rs, strict=True):
+                x.plot(g, max(r[key] or 0.0, 1e-12), m, color=line.get_color())
+    for x, name in zip(ax, ("max KE / (M g H), 2nd half", "max pressure error / (rho g H)",
+                            "max particle drift, dx"), strict=True):
+        x.set_xlabel("gravity number dt sqrt(|g| / h)")
+        x.set_ylabel(name)
+        x.legend(fontsize=7)
+    fig.suptitle(f"benchmarks/stability.py: {sweep[0]['case']} at rest, dt pushed (x: stopped)", fontsize=8)
     _save(fig, path)
 
 

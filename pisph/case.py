@@ -587,7 +587,9 @@ SCHEMA: dict[str, SectionSpec] = {
                     default="neighbours",
                     choices=("neighbours", "surface")),
             KeySpec("laplacian", "str", "PPE Laplacian: eq. (13) of the paper, or eq. (13) made exact for "
-                    "linear fields with the corrected gradient (first-order consistent)", default="eq13",
+                    "linear fields with the corrected gradient (first-order consistent; a row where that "
+                    "would make a weight negative is blended back towards eq. (13), so the matrix stays an "
+                    "M-matrix; a resting tank then holds at three times the default step)", default="eq13",
                     choices=("eq13", "consistent")),
             KeySpec("eta2_factor", "float", "eta^2 = eta2_factor * h^2 in the SPH Laplacian", default=0.01,
                     range=Range(0.0, 0.1, lo_strict=True)),
@@ -604,7 +606,8 @@ SCHEMA: dict[str, SectionSpec] = {
                     default=0.25, range=Range(0.0, 1.0, lo_strict=True)),
             KeySpec("gravity_number", "float", "body-force limit dt <= gravity_number * sqrt(h / |g + f|), "
                     "which holds where the pressure balances g (a resting tank is still at 0.0625, "
-                    "g dt^2 / h = 0.004, and blows up at twice that)", default=0.0625,
+                    "g dt^2 / h = 0.004; with scheme.laplacian = eq13 it blows up at 0.125, with the "
+                    "consistent one it holds to 0.25 in 2D)", default=0.0625,
                     range=Range(0.0, 1.0, lo_strict=True)),
             KeySpec("velocity_scale", "float", "velocity the CFL limit assumes at least, m/s", default=0.0,
                     range=_GE0),

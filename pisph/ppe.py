@@ -1,7 +1,8 @@
 """Pressure Poisson equation: unknown numbering, sources and CSR rows (numba).
 
-Written as L(P)_i = RHS_i with the Laplacian of Wang et al. 2018 eq. (13) plus eta^2 (SPEC 3.2) and
-handed to PETSc as A = -L, b = -RHS so the diagonal is positive. Free-surface particles are Dirichlet
+Written as L(P)_i = RHS_i with the Laplacian of Wang et al. 2018 eq. (13) plus eta^2 (SPEC 3.2), by
+default made exact for linear fields and limited to stay an M-matrix (``_limit``), and handed to PETSc as
+A = -L, b = -RHS so the diagonal is positive. Free-surface particles are Dirichlet
 (P = 0) and are not unknowns; a dummy's pressure is its parent wall particle's plus an offset
 (SPEC 3.4), so its column folds into the parent's.
 """
@@ -123,6 +124,8 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h
         longest = max(longest, offsets[a + 1] - offsets[a])
     n_tasks = (query.size + ROWS_PER_TASK - 1) // ROWS_PER_TASK
     weights = np.empty((n_tasks, longest))
+    # the consistent correction of each pair, kept apart so that the row can be limited (``_limit``)
+    shifts = np.empty((n_tasks if moment is not None else 1, longest))
     msum = np.zeros((query.size if lcorr_out is not None else 1, 6))
     three = dim == 3
     for task in prange(n_tasks):
@@ -159,10 +162,9 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h
                     m3 -= f * d1 * d1
                     m4 -= f * d1 * d2
                     m5 -= f * d2 * d2
-                aij = ppe_weight(rr, r2, mass[j], rho_i, rho[j], h_inv, dwfac, eta2)
+                weights[task, k - lo] = ppe_weight(rr, r2, mass[j], rho_i, rho[j], h_inv, dwfac, eta2)
                 if moment is not None:
-                    aij -= f * (q0 * d0 + q1 * d1 + q2 * d2)
-                weights[task, k - lo] = aij
+                    shifts[task, k - lo] = f * (q0 * d0 + q1 * d1 + q2 * d2)
             if lcorr_out is not None:
                 msum[a, 0] = m0
                 msum[a, 1] = m1
@@ -170,11 +172,28 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h
                 msum[a, 3] = m3
                 msum[a, 4] = m4
                 msum[a, 5] = m5
+            if moment is not None and r >= 0:
+                _limit(weights, shifts, task, hi - lo)
             if r >= 0:
                 _columns(col, off, fix, rhs_v[r], i, indices, lo, hi, weights, task, raw_ptr[r],
                          raw_ptr[r + 1], raw_col, raw_val, nnz, b, r, overflow)
     if lcorr_out is not None:
         _inverses(msum, query, dim, det_min, lcorr_out)
+
+
+@njit(cache=True)
+def _limit(weights, shifts, task, n):
+    """a_ij - theta s_ij, the consistent weights of a row blended back towards eq. (13)'s by the largest
+    theta <= 1 that keeps every weight >= 0, so that the matrix stays an M-matrix. Where the support is
+    truncated (the free surface, a wall's corner) the full correction s_ij can exceed a_ij."""
+    theta = 1.0
+    for k in range(n):
+        s = shifts[task, k]
+        a = weights[task, k]
+        if s > a and s > 0.0:
+            theta = min(theta, a / s)
+    for k in range(n):
+        weights[task, k] -= theta * shifts[task, k]
 
 
 @njit(parallel=True, cache=True)
@@ -331,7 +350,8 @@ def assemble(x, mass, rho, col, off, fix, rhs_rows, rows, qpos, nl, h, dwfac, et
     """CSR (indptr, global cols, values) and b of A P = b, A = -L, b = -RHS, for the owned unknowns
     ``rows`` (particle indices, in row order); ``qpos[r]`` is the row of ``rows[r]`` in ``nl``.
     With ``lcorr`` (the correction matrices L_i, built without the neighbours flagged in ``skip``) the
-    Laplacian is the first-order consistent one; ``moment`` (per particle), when the correction matrix's
+    Laplacian is the first-order consistent one, blended back towards eq. (13) in a row where it would make
+    a weight negative (``_limit``); ``moment`` (per particle), when the correction matrix's
     pass computed the first moments, spares ``first_moments``. ``support`` (per particle, self included),
     when the density pass at these positions counted it, spares the pass that sizes the rows.
     ``correction_out`` (per particle): the correction matrix of every row of ``nl``, as

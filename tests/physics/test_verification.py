@@ -41,7 +41,8 @@ def run_tank(name, tmp_path):
 def test_hydrostatic_tank_stays_at_rest(name, tmp_path):
     """SPEC 12 test 3 / the issue: after 1 s the pressure is rho g (H - z) within 2 % of rho g H
     (relative L2) at every step of the last 0.1 s, and no particle has moved more than 0.5 dx.
-    Measured at the quick resolution: 0.10 % and 0.11 dx in 2D, 0.14 % and 0.10 dx in 3D. Each of the
+    Measured at the quick resolution (2026-12-22): 0.09 % and 0.02 dx in 2D, 0.14 % and 0.02 dx in 3D
+    (0.04 % / 0.01 dx and 0.04 % / 0.04 dx with the consistent Laplacian). Each of the
     three defaults that make this hold fails it alone: with the symmetric pressure gradient particles
     drift 2.5 dx in 1 s, with the paper's zero-offset dummies they leave through the side walls within
     0.6 s, and without the density relaxation the tank blows up after 1.2 s (benchmarks/stability.py)."""
@@ -49,6 +50,31 @@ def test_hydrostatic_tank_stays_at_rest(name, tmp_path):
     assert st.t == pytest.approx(1.0, abs=1e-9)
     assert errors.max() < 0.02, f"pressure error up to {errors.max():.4f} of rho g H"
     assert disp.max() < 0.5, f"a particle moved {disp.max():.2f} dx"
+
+
+@pytest.mark.parametrize("laplacian, holds", [("consistent", True), ("eq13", False)])
+def test_resting_tank_at_three_times_the_step(laplacian, holds, tmp_path):
+    """The 2D tank for 3 s at dt = 0.18 sqrt(h / g), three times the default body-force limit (dt_max
+    lifted). The consistent Laplacian solves the hydrostatic pressure exactly up to the free
+    surface and holds the water still: measured KE 5e-6 J/m, drift 0.19 dx, pressure error 0.01 %. Eq. (13)'s
+    Laplacian leaves the surface particles a residual force that the density relaxation balances with a
+    compression growing as dt^2, and the tank blows up after ~1.2 s (benchmarks/stability.py, ``dt``);
+    at the default 0.0625 it holds (the test above)."""
+    from pisph.diagnostics import SimulationError
+
+    sim = simulation("hydrostatic_2d", tmp_path, "time.gravity_number=0.18", "time.dt_max=1.0",
+                     "time.t_end=3.0", f"scheme.laplacian={laplacian!r}")
+    st = sim.state
+    x0 = st.x[fluid(st)].copy()
+    try:
+        while st.t < 3.0 - 1e-12:
+            sim.stepper.step(st)
+    except SimulationError:
+        assert not holds
+        return
+    drift = np.linalg.norm(st.x[fluid(st)] - x0, axis=1).max() / sim.case.discretisation.dx
+    still = drift < 0.5 and pressure_error(sim, fluid(st)) < 0.02
+    assert still == holds, (drift, pressure_error(sim, fluid(st)))
 
 
 def surge_front(name, tmp_path, column_key="column_width", quick=True):

@@ -83,6 +83,12 @@ def test_stability_benchmark_quick(tmp_path):
     for r in _quick(tmp_path, "stability.py"):
         assert r["failure"] is None and r["steps"] > 10, r["failure"]
         assert max(r["p_err"][-10:]) < 0.02 and max(r["drift_dx"]) < 0.5
+    sweep = json.loads((tmp_path / "stability_dt.json").read_text())["runs"]
+    assert (tmp_path / "stability_dt.png").stat().st_size > 1000
+    assert {(r["laplacian"], r["gravity_number"]) for r in sweep} == {
+        (lap, gn) for lap in ("eq13", "consistent") for gn in (0.0625, 0.18)}
+    for r in sweep:  # 0.1 s is too short for eq. (13)'s instability at 0.18 (tests/physics)
+        assert r["failure"] is None and r["max_p_err"] < 0.02 and r["max_drift_dx"] < 0.5, r
     violent = json.loads((tmp_path / "stability_violent.json").read_text())
     assert (tmp_path / "stability_violent.png").stat().st_size > 1000
     assert {r["source"] for r in violent["dam_break"]} == {"hs_ecs", "hs"}

@@ -325,13 +325,53 @@ def test_consistent_laplacian_exact_for_hydrostatic_pressure(laplacian):
                                     b["nl"].indices, H, b["dwfac"], 1e-3, np.zeros(b["n"], np.bool_), lcorr)
     indptr, cols, vals, rhs_b = ppe.assemble(b["x"], b["mass"], b["rho"], col, off, fix, np.zeros(rows.size),
                                              rows, rows.copy(), b["nl"], H, b["dwfac"], ETA2, 0, lcorr)
-    residual = dense(indptr, cols, vals, rows.size) @ p_lin[rows] - rhs_b  # = -L(p_lin) on each row
+    a = dense(indptr, cols, vals, rows.size)
+    residual = a @ p_lin[rows] - rhs_b  # = -L(p_lin) on each row
     scale = 9.81 / DX  # L(P) is div(grad P / rho): a pressure error of rho g dx in one layer gives g / dx
     below_surface = np.abs(b["x"][rows, 1] - (H_top - DX)) < 1e-9
     if laplacian == "consistent":
-        assert np.abs(residual).max() < 1e-9 * scale
+        corner = waterline_corners(b, rows, H_top)
+        assert np.abs(residual[~corner]).max() < 1e-9 * scale
+        # an M-matrix: no positive off-diagonal entry, the blended corner rows included
+        assert np.all(a - np.diag(np.diag(a)) <= 1e-12 * np.abs(a).max())
     else:
         assert np.abs(residual[below_surface]).max() > 0.02 * scale
+
+
+def waterline_corners(b, rows, H_top):
+    """The wall particles at the level of the surface (the top of each side wall), where the consistent
+    Laplacian's rows are blended back towards eq. (13): a step makes them Dirichlet (waterline walls)."""
+    return (b["kind"][rows] == kinds.WALL) & np.isclose(b["x"][rows, 1], H_top)
+
+
+def test_consistent_laplacian_is_limited_where_a_weight_would_turn_negative():
+    """At the tops of the side walls (the free surface's corners) the full correction a_ij - F_ij V_j
+    (q_i . r_ij) makes a weight negative (computed here in numpy), which no longer makes an M-matrix: in
+    the scour demo the unlimited Laplacian threw two particles out of the water at the pile at t = 0.06 s.
+    There the row is blended back towards eq. (13) until its smallest weight is 0."""
+    b = box(modes=(CLOSED, OPEN_HI))
+    n = b["n"]
+    H_top = b["x"][b["top"], 1].max()
+    col, rows, off, fix = setup(b, b["top"].copy(), hydrostatic=True)
+    lcorr, q = np.zeros((n, 2, 2)), np.zeros((n, 2))
+    operators.correction_matrix(b["x"], b["mass"], b["rho"], np.arange(n), b["nl"].offsets, b["nl"].indices,
+                                H, b["dwfac"], 1e-3, np.zeros(n, np.bool_), lcorr, ETA2, q)
+    corner = rows[waterline_corners(b, rows, H_top)]
+    assert corner.size == 2
+    nl = b["nl"]
+    for i in corner:
+        j = nl.indices[nl.offsets[i]: nl.offsets[i + 1]]
+        j = j[j != i]
+        d = b["x"][i] - b["x"][j]
+        r = np.linalg.norm(d, axis=1)
+        dw = kernel.dwdr_array(r, H, 2)
+        f = dw / r * b["mass"][j] / b["rho"][j]
+        a_ij = -8.0 * b["mass"][j] * dw * r / ((2 * RHO0) ** 2 * (r * r + ETA2))
+        assert np.min(a_ij - f * (d @ q[i])) < 0.0, i
+    indptr, cols, vals, _ = ppe.assemble(b["x"], b["mass"], b["rho"], col, off, fix, np.zeros(rows.size),
+                                         rows, rows.copy(), nl, H, b["dwfac"], ETA2, 0, lcorr, moment=q)
+    a = dense(indptr, cols, vals, rows.size)
+    assert np.all(a - np.diag(np.diag(a)) <= 1e-12 * np.abs(a).max())
 
 
 def test_first_moments_from_the_correction_pass():
@@ -360,7 +400,7 @@ def test_first_moments_from_the_correction_pass():
     np.testing.assert_array_equal(a[1], c[1])
     np.testing.assert_allclose(c[2], a[2], rtol=1e-12, atol=1e-12 * np.abs(a[2]).max())
     residual = dense(*c[:3], rows.size) @ p_lin[rows] - c[3]
-    assert np.abs(residual).max() < 1e-9 * 9.81 / DX
+    assert np.abs(residual[~waterline_corners(b, rows, H_top)]).max() < 1e-9 * 9.81 / DX
 
 
 def test_rows_sized_by_the_density_pass():
