@@ -1,10 +1,10 @@
 """Pressure Poisson equation: unknown numbering, sources and CSR rows (numba).
 
-Written as L(P)_i = RHS_i with the Laplacian of Wang et al. 2018 eq. (13) plus eta^2 (SPEC 3.2), by
-default made exact for linear fields and limited to stay an M-matrix (``_limit``), and handed to PETSc as
-A = -L, b = -RHS so the diagonal is positive. Free-surface particles are Dirichlet
-(P = 0) and are not unknowns; a dummy's pressure is its parent wall particle's plus an offset
-(SPEC 3.4), so its column folds into the parent's.
+Written as L(P)_i = RHS_i with the Laplacian of Wang et al. 2018 eq. (13) plus eta^2 (SPEC 3.2), or
+(``scheme.laplacian = "consistent"``) that Laplacian made exact for linear fields and limited to stay an
+M-matrix (``_limit``), and handed to PETSc as A = -L, b = -RHS so the diagonal is positive.
+Free-surface particles are Dirichlet (P = 0) and are not unknowns; a dummy's pressure is its parent wall
+particle's plus an offset (SPEC 3.4), so its column folds into the parent's.
 """
 
 import numpy as np
