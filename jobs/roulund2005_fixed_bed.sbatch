@@ -10,7 +10,7 @@
 #SBATCH --requeue
 # Roulund et al. 2005 fixed bed: D = 0.536 m cylinder, h = 0.54 m, U = 0.326 m/s, dx = 0.02 m
 # Written by: pisph job cases/roulund2005_fixed_bed.toml --nodes 2 --ntasks-per-node 32 --time 02:00:00 --mem-per-node 64
-# Estimate: 1110030 particles, 4206 steps, 01:03:20 on 64 ranks, 12.4 GiB per node.
+# Estimate: 1110030 particles, 2103 steps, 00:31:40 on 64 ranks, 12.4 GiB per node.
 # Submit from the project root: sbatch jobs/roulund2005_fixed_bed.sbatch. Five minutes before the
 # limit SLURM signals this script (USR1), which passes it on: every rank finishes its step,
 # the checkpoint is written together, and the job requeues itself to continue from it.

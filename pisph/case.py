@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NoReturn
 
+from .timestep import REFERENCE_GRAVITY_NUMBER
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -549,7 +551,8 @@ SCHEMA: dict[str, SectionSpec] = {
                     choices=("density_invariant", "divergence_free", "hs", "hs_ecs")),
             KeySpec("density_relaxation", "float", "alpha of Asai et al. (2012): the velocity-based sources "
                     "get + alpha (rho0 - rho^n)/(rho0 dt^2), which holds a resting fluid still (0: the pure "
-                    "sources, whose particles creep; above ~0.3 violent flows blow up)", default=0.05,
+                    "sources, whose particles creep; above ~0.3 violent flows blow up); per step up to the "
+                    "step of time.gravity_number = 0.0625, in proportion to dt above it", default=0.05,
                     range=Range(0.0, 1.0)),
             KeySpec("kernel_correction", "bool", "CISPH kernel gradient correction (the paper's 'C')",
                     default=True),
@@ -607,7 +610,7 @@ SCHEMA: dict[str, SectionSpec] = {
             KeySpec("gravity_number", "float", "body-force limit dt <= gravity_number * sqrt(h / |g + f|), "
                     "which holds where the pressure balances g (a resting tank is still at 0.0625, "
                     "g dt^2 / h = 0.004; with scheme.laplacian = eq13 it blows up at 0.125, with the "
-                    "consistent one it holds to 0.25 in 2D)", default=0.0625,
+                    "consistent one it holds to 0.25 in 2D)", default=REFERENCE_GRAVITY_NUMBER,
                     range=Range(0.0, 1.0, lo_strict=True)),
             KeySpec("velocity_scale", "float", "velocity the CFL limit assumes at least, m/s", default=0.0,
                     range=_GE0),

@@ -450,7 +450,8 @@ class ISPHStep:
         rho_ref = st.rho0[u] * self.lattice_density
         rhs = ppe.rhs(case.scheme.ppe_source, dt, st.rho[u], rho_ref, wk.sig_s[u],
                       None if wk.div_s is None else wk.div_s[u], wk.eps_n[u], wk.sig_n[u],
-                      case.scheme.density_relaxation)
+                      timestep.relaxation_per_step(case.scheme.density_relaxation, dt, self.h,
+                                                   float(np.linalg.norm(self.accel))))
         # the inlet's rows keep the source, as walls do: its particles cannot give way, so their pressure
         # must push back on water that presses against them. With a zero source (Laplace rows) an inlet
         # particle's pressure stayed low while the water next to it was compressed, and the water's own

@@ -3,6 +3,8 @@
 import math
 
 GROWTH = 1.25  # at most this factor per step: a sudden jump after a quiet phase is what blows up ISPH
+#: the default ``time.gravity_number``, the step at which ``scheme.density_relaxation`` was tuned
+REFERENCE_GRAVITY_NUMBER = 0.0625
 
 
 def next_dt(tc, dx: float, h: float, umax: float, nu_max: float, amax: float, dt_prev: float,
@@ -23,3 +25,17 @@ def next_dt(tc, dx: float, h: float, umax: float, nu_max: float, amax: float, dt
     if dt_prev > 0:
         dt = min(dt, GROWTH * dt_prev)
     return dt
+
+
+def relaxation_per_step(alpha: float, dt: float, h: float, body: float) -> float:
+    """The density relaxation's factor for a step of ``dt`` (Asai et al. 2012; SPEC 3.3 S3): ``alpha``
+    per step up to the reference body-force step REFERENCE_GRAVITY_NUMBER sqrt(h / |g + f|), and in
+    proportion to dt above it, so that the fraction of the density error removed per unit of time never
+    falls below alpha per reference step. With alpha fixed per step, doubling the step (gravity number
+    0.125) halved that rate and the flume's quarter-wave seiche grew undamped: ``flume_3d --quick``
+    swung by 0.47 dx in level and 59 particles (one cross-section layer is 72) instead of 0.26 dx and 17;
+    with the factor scaled, 0.32 dx and 24. Below the reference step (a CFL-limited dam break) the factor
+    stays alpha, the value every case was validated with."""
+    if alpha <= 0.0 or body <= 0.0:
+        return alpha
+    return alpha * max(1.0, dt / (REFERENCE_GRAVITY_NUMBER * math.sqrt(h / body)))

@@ -35,9 +35,17 @@ def run_channel(name, tmp_path, *overrides):
     return sim, fl, np.array(rows)
 
 
-@pytest.mark.parametrize("name", ["flume_2d", "flume_3d"])
-def test_inlet_outlet_channel(name, tmp_path):
-    sim, fl, rows = run_channel(name, tmp_path)
+#: the step the scour cases take (cases/cylinder_scour_demo.toml): twice the default body-force step, with
+#: the consistent Laplacian, which holds a resting tank there (eq. (13) does not). With the density
+#: relaxation a fixed fraction per step, the longer step left the flume's seiche undamped: 0.63 dx of
+#: level swing and 82 particles of count (timestep.relaxation_per_step; measured now 0.32 dx and 33)
+LONG_STEP = ("time.gravity_number=0.125", 'scheme.laplacian="consistent"')
+
+
+@pytest.mark.parametrize("name, overrides", [("flume_2d", ()), ("flume_3d", ()), ("flume_3d", LONG_STEP)],
+                         ids=["flume_2d", "flume_3d", "flume_3d-long_step"])
+def test_inlet_outlet_channel(name, overrides, tmp_path):
+    sim, fl, rows = run_channel(name, tmp_path, *overrides)
     st, case = sim.state, sim.case
     s = channel_summary(rows, fl, 0.5 * case.time.t_end)
     # the inflow passes at its mean: 3 % (the issue's tolerance) of the depth mean of the profile
@@ -70,7 +78,7 @@ def test_water_at_rest_stays_out_of_the_inlet(tmp_path):
 
 @pytest.fixture(scope="module")
 def cylinder(tmp_path_factory):
-    """The coarse Roulund case on 2 ranks (about 10 minutes here), then `pisph post`: its summary."""
+    """The coarse Roulund case on 2 ranks (about 5 minutes here), then `pisph post`: its summary."""
     run = tmp_path_factory.mktemp("cylinder") / "run"
     return run, run_and_post("roulund2005_coarse", run)
 
@@ -120,7 +128,7 @@ def test_cylinder_horseshoe_vortex(cylinder):
 @pytest.fixture(scope="module")
 def laminar_cylinder(tmp_path_factory):
     """The same pile in a laminar flow with a resolved boundary layer (cases/cylinder_laminar.toml, about
-    6 minutes on 2 ranks here)."""
+    5 minutes on 2 ranks here)."""
     run = tmp_path_factory.mktemp("laminar") / "run"
     return run, run_and_post("cylinder_laminar", run)
 

@@ -1,5 +1,5 @@
 """Issue 5's coarse Table 1 run: the demo case (``cases/cylinder_scour_demo.toml``, experiment 1 at
-dx = 0.05 m in a smaller flume, deposition on, 10 s) on 2 ranks, then ``pisph post``. About 6 minutes here.
+dx = 0.05 m in a smaller flume, deposition on, 10 s) on 2 ranks, then ``pisph post``. About 3 minutes here.
 
 What the paper's section 4 describes and a coarse run can show: the scour starts beside the pile, the
 hole is deeper in the upstream half, the sediment settles behind the pile along the centreline, and the
