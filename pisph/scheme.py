@@ -73,6 +73,7 @@ class ISPHStep:
         self.eta2 = case.scheme.eta2_factor * self.h**2
         self.g = np.asarray(case.physics.gravity, float)
         self.accel = self.g + np.asarray(case.physics.body_force, float)
+        self.body = float(np.linalg.norm(self.accel))  # |g + f|: the body-force step and the relaxation's
         self.sps = case.physics.turbulence != "laminar"  # an eddy viscosity: SPS or the mixing length
         self.wall_function = case.physics.bed_friction == "log_law"
         self.correct = case.scheme.kernel_correction
@@ -206,7 +207,7 @@ class ISPHStep:
             # over every rank: each holds its share by now, and ranks stepping with their own dt would
             # drift apart in time and stop at different steps
             umax = self.domain.allreduce(float(np.abs(st.u[: st.n_owned]).max(initial=0)), "max")
-            amax = float(np.linalg.norm(self.accel))
+            amax = self.body
             st.dt = timestep.next_dt(self.case.time, self.dx, self.h, umax, self.case.physics.nu, amax, 0.0,
                                      amax)
 
@@ -450,8 +451,7 @@ class ISPHStep:
         rho_ref = st.rho0[u] * self.lattice_density
         rhs = ppe.rhs(case.scheme.ppe_source, dt, st.rho[u], rho_ref, wk.sig_s[u],
                       None if wk.div_s is None else wk.div_s[u], wk.eps_n[u], wk.sig_n[u],
-                      timestep.relaxation_per_step(case.scheme.density_relaxation, dt, self.h,
-                                                   float(np.linalg.norm(self.accel))))
+                      timestep.relaxation_per_step(case.scheme.density_relaxation, dt, self.h, self.body))
         # the inlet's rows keep the source, as walls do: its particles cannot give way, so their pressure
         # must push back on water that presses against them. With a zero source (Laplace rows) an inlet
         # particle's pressure stayed low while the water next to it was compressed, and the water's own
@@ -527,7 +527,7 @@ class ISPHStep:
         # the applied body force limits dt even where the pressure balances it: in a fluid at rest the
         # net acceleration is ~0, and dt would grow until the projection goes unstable
         st.dt = timestep.next_dt(case.time, self.dx, self.h, umax, case.physics.nu + nu_t, amax, dt,
-                                 float(np.linalg.norm(self.accel)))
+                                 self.body)
         if st.dt < case.time.dt_min:
             raise SimulationError(f"time step {st.dt:.3e} s fell below dt_min = {case.time.dt_min:.3e} s at "
                                   f"step {st.step}, t = {st.t:.6g} s (max |u| = {umax:.3g} m/s, "

@@ -56,7 +56,8 @@ def test_hydrostatic_tank_stays_at_rest(name, tmp_path):
 def test_resting_tank_at_three_times_the_step(laplacian, holds, tmp_path):
     """The 2D tank for 3 s at dt = 0.18 sqrt(h / g), three times the default body-force limit (dt_max
     lifted). The consistent Laplacian solves the hydrostatic pressure exactly up to the free
-    surface and holds the water still: measured KE 5e-6 J/m, drift 0.19 dx, pressure error 0.01 %. Eq. (13)'s
+    surface and holds the water still: measured drift 0.08 dx, pressure error 0.03 % (0.19 dx while the
+    density relaxation was a fixed fraction per step, before 2026-12-24). Eq. (13)'s
     Laplacian leaves the surface particles a residual force that the density relaxation balances with a
     compression growing as dt^2, and the tank blows up after ~1.2 s (benchmarks/stability.py, ``dt``);
     at the default 0.0625 it holds (the test above)."""
