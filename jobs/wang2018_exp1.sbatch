@@ -10,7 +10,7 @@
 #SBATCH --requeue
 # Wang et al. 2018 exp. 1: D = 0.6 m pile, h = 0.3 m, u* = 0.0125 m/s, dx = 0.02 m
 # Written by: pisph job cases/wang2018_exp1.toml --nodes 2 --ntasks-per-node 32 --time 04:00:00 --mem-per-node 64
-# Estimate: 1384032 particles, 2103 steps, 00:39:29 on 64 ranks, 12.7 GiB per node.
+# Estimate: 1384032 particles, 1052 steps, 00:19:45 on 64 ranks, 12.7 GiB per node.
 # Submit from the project root: sbatch jobs/wang2018_exp1.sbatch. Five minutes before the
 # limit SLURM signals this script (USR1), which passes it on: every rank finishes its step,
 # the checkpoint is written together, and the job requeues itself to continue from it.

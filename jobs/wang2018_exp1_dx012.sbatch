@@ -10,7 +10,7 @@
 #SBATCH --requeue
 # Wang et al. 2018 exp. 1: D = 0.6 m pile, h = 0.3 m, u* = 0.0125 m/s, dx = 0.02 m
 # Written by: pisph job cases/wang2018_exp1.toml --nodes 8 --ntasks-per-node 32 --time 12:00:00 --mem-per-node 64 --name wang2018_exp1_dx012 --set discretisation.dx=0.012
-# Estimate: 5866188 particles, 2715 steps, 00:54:01 on 256 ranks, 15.3 GiB per node.
+# Estimate: 5866188 particles, 1358 steps, 00:27:01 on 256 ranks, 15.3 GiB per node.
 # Submit from the project root: sbatch jobs/wang2018_exp1_dx012.sbatch. Five minutes before the
 # limit SLURM signals this script (USR1), which passes it on: every rank finishes its step,
 # the checkpoint is written together, and the job requeues itself to continue from it.

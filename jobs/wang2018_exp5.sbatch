@@ -10,7 +10,7 @@
 #SBATCH --requeue
 # Wang et al. 2018 exp. 5: D = 0.6 m pile, h = 0.5 m, u* = 0.0158 m/s, dx = 0.02 m
 # Written by: pisph job cases/wang2018_exp5.toml --nodes 2 --ntasks-per-node 32 --time 04:00:00 --mem-per-node 64
-# Estimate: 2010988 particles, 2103 steps, 00:57:22 on 64 ranks, 13.6 GiB per node.
+# Estimate: 2010988 particles, 1052 steps, 00:28:42 on 64 ranks, 13.6 GiB per node.
 # Submit from the project root: sbatch jobs/wang2018_exp5.sbatch. Five minutes before the
 # limit SLURM signals this script (USR1), which passes it on: every rank finishes its step,
 # the checkpoint is written together, and the job requeues itself to continue from it.
