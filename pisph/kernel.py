@@ -24,8 +24,9 @@ FASTMATH = {"arcp", "contract", "reassoc", "nsz"}
 
 # The cubic spline as one expression over the whole support, f(q) = (2-q)_+^3 / 4 - (1-q)_+^3 with
 # (a)_+ = max(a, 0), rather than a branch on q < 1 and q < 2: a pair loop then needs no branch at all (the
-# pairs of the Verlet skin give exactly 0), so LLVM vectorises it (with the other changes of commit
-# 529b817 the density pass went from 31 to 18 ms a call on a 58 000-particle tank, one core).
+# pairs of the Verlet skin give exactly 0), which LLVM needs to vectorise it. A loop that also gathers the
+# neighbours' data stays scalar on numba 0.68 (one sqrt and one division at a time), so the hot loops
+# gather a row's pairs first and sum them in a loop of their own (``operators.task_buffers``).
 @njit(inline="always", cache=True)
 def _spline(r, h_inv):
     q = r * h_inv

@@ -10,11 +10,29 @@ from numba import njit, prange
 
 from .kernel import FASTMATH, dist2, dwdr, grad_factor, offset, outer_acc, w_and_grad_factor
 
+#: rows per task of the gather-then-compute pair loops (``task_buffers``)
+ROWS_PER_TASK = 256
+
 
 @njit(cache=True)
 def volumes(mass, rho):
     """V_j = M_j / rho_j once per pass, so that the pair loops multiply instead of dividing."""
     return mass / rho
+
+
+@njit(cache=True)
+def task_buffers(n_rows, offsets, n_quantities):
+    """Scratch of the gather-then-compute pair loops: one (n_quantities, longest row) block for each task
+    of ROWS_PER_TASK rows, and the number of tasks. A row's pairs are gathered into its task's block
+    (scalar loads: the neighbours lie anywhere), then summed in a loop over the block alone, which LLVM
+    vectorises: the square root and the division of each pair then run four at a time. Gathers and sums
+    in one loop do not vectorise (gathers are dear on these cores), and the sqrt and division units bound
+    them: 8-9 ns a pair on the 58k tank, one core."""
+    longest = 0
+    for a in range(n_rows):
+        longest = max(longest, offsets[a + 1] - offsets[a])
+    n_tasks = (n_rows + ROWS_PER_TASK - 1) // ROWS_PER_TASK
+    return np.empty((n_tasks, n_quantities, longest)), n_tasks
 
 
 @njit(parallel=True, cache=True, fastmath=FASTMATH)
@@ -26,9 +44,10 @@ def density_rate(x, u, mass, rho, rho0, kind, query, offsets, indices, h, wfac, 
     ``support_out``: the number of neighbours inside the kernel support, self included, which sizes the
     PPE rows at these positions (``ppe.assemble``) without a pass of its own. The last three are optional:
     numba compiles the pass without the sums of those left out (None), as at r^n, which needs rho and sig
-    only (a quarter of the pass's time saved on the 58k tank).
+    only (a quarter of the pass's time saved on the 58k tank). Gathered, then summed (``task_buffers``):
+    22 -> 13 ms a call at r^n on the 58k tank, one core.
     """
-    dim = x.shape[1]
+    three = x.shape[1] == 3
     h_inv = 1.0 / h
     r2max = 4.0 * h * h
     n_all = x.shape[0]
@@ -37,38 +56,58 @@ def density_rate(x, u, mass, rho, rho0, kind, query, offsets, indices, h, wfac, 
     if wet_out is not None:
         for j in range(n_all):
             water[j] = 1.0 if kind[j] <= 1 or kind[j] >= 7 else 0.0  # FLUID, TURBID, INLET, OUTLET
-    for a in prange(query.size):
-        i = query[a]
-        s_rho = 0.0
-        s_sig = 0.0
-        s_divr = 0.0
-        s_wet = 0.0
-        inside = 0
-        for k in range(offsets[a], offsets[a + 1]):
-            j = indices[k]
-            d0, d1, d2 = offset(x, i, j)
-            r2 = d0 * d0 + d1 * d1 + d2 * d2
-            wv, f = w_and_grad_factor(np.sqrt(r2), h_inv, wfac, dwfac)  # grad_i W_ij = f r_ij
-            wij = mass[j] * wv
-            s_rho += wij
-            uij_rij = (u[i, 0] - u[j, 0]) * d0 + (u[i, 1] - u[j, 1]) * d1
-            if dim == 3:
-                uij_rij += (u[i, 2] - u[j, 2]) * d2
-            s_sig += mass[j] * f * uij_rij
-            if support_out is not None:
-                inside += r2 < r2max
-            if wet_out is not None:
-                s_wet += wij * water[j]
+    buf, n_tasks = task_buffers(query.size, offsets, 5)
+    for task in prange(n_tasks):
+        for a in range(task * ROWS_PER_TASK, min((task + 1) * ROWS_PER_TASK, query.size)):
+            i = query[a]
+            lo = offsets[a]
+            n_pairs = offsets[a + 1] - lo
+            xi0 = x[i, 0]
+            xi1 = x[i, 1]
+            xi2 = x[i, 2] if three else 0.0
+            ui0 = u[i, 0]
+            ui1 = u[i, 1]
+            ui2 = u[i, 2] if three else 0.0
+            for k in range(n_pairs):
+                j = indices[lo + k]
+                d0 = xi0 - x[j, 0]
+                d1 = xi1 - x[j, 1]
+                d2 = xi2 - x[j, 2] if three else 0.0
+                buf[task, 0, k] = d0 * d0 + d1 * d1 + d2 * d2
+                buf[task, 1, k] = mass[j]
+                uij_rij = (ui0 - u[j, 0]) * d0 + (ui1 - u[j, 1]) * d1
+                if three:
+                    uij_rij += (ui2 - u[j, 2]) * d2
+                buf[task, 2, k] = uij_rij
+                if wet_out is not None:
+                    buf[task, 3, k] = water[j]
+                if divr_out is not None:
+                    buf[task, 4, k] = vol[j]
+            s_rho = 0.0
+            s_sig = 0.0
+            s_divr = 0.0
+            s_wet = 0.0
+            inside = 0
+            for k in range(n_pairs):
+                r2 = buf[task, 0, k]
+                wv, f = w_and_grad_factor(np.sqrt(r2), h_inv, wfac, dwfac)  # grad_i W_ij = f r_ij
+                wij = buf[task, 1, k] * wv
+                s_rho += wij
+                s_sig += buf[task, 1, k] * f * buf[task, 2, k]
+                if support_out is not None:
+                    inside += r2 < r2max
+                if wet_out is not None:
+                    s_wet += wij * buf[task, 3, k]
+                if divr_out is not None:
+                    s_divr -= buf[task, 4, k] * f * r2
+            rho_out[i] = s_rho
+            sig_out[i] = s_sig / rho0[i]
             if divr_out is not None:
-                s_divr -= vol[j] * f * r2
-        rho_out[i] = s_rho
-        sig_out[i] = s_sig / rho0[i]
-        if divr_out is not None:
-            divr_out[i] = s_divr
-        if wet_out is not None:
-            wet_out[i] = s_wet
-        if support_out is not None:
-            support_out[i] = inside
+                divr_out[i] = s_divr
+            if wet_out is not None:
+                wet_out[i] = s_wet
+            if support_out is not None:
+                support_out[i] = inside
 
 
 #: SPEC 3.2: L = I where cond(M_i) > 1e3 (a support that is nearly a line or a plane: a splash, a thin jet)
@@ -83,9 +122,8 @@ def correction_matrix(x, mass, rho, query, offsets, indices, h, dwfac, det_min, 
     """CISPH kernel-gradient correction L_i = M_i^-1, M_i = sum_j V_j grad_i W_ij (x) (r_j - r_i)
     (Bonet & Lok 1999; Khayyer, Gotoh & Shao 2008). L = I where M_i is near-singular (truncated support):
     |det M_i| < det_min or cond(M_i) > COND_MAX.
-    Neighbours with ``skip[j]`` are left out, as a zero volume: a branch in the pair loop would keep it
-    from vectorising (it cost 40 %). M is symmetric, so six sums; a cofactor inverse, no allocation
-    inside the particle loop.
+    Neighbours with ``skip[j]`` are left out, as a zero volume: a branch in the pair loop cost 40 %.
+    M is symmetric, so six sums; a cofactor inverse, no allocation inside the particle loop.
     ``moment_out`` (optional): the consistent Laplacian's first moment q_i = L_i^T sum_j a_ij (r_j - r_i)
     (``ppe.first_moments``, PPE weights a_ij with ``eta2``, every neighbour) from this same pass over
     the pairs at these positions, so the PPE assembly needs no pass of its own for it.
@@ -184,19 +222,38 @@ def velocity_gradient(x, u, mass, rho, query, offsets, indices, h, dwfac, out):
     other loops (the skin pairs and the self-pair add exactly 0), summed in registers (``outer_acc``)."""
     dim = x.shape[1]
     h_inv = 1.0 / h
+    three = dim == 3
     vol = volumes(mass, rho)
-    for a in prange(query.size):
-        i = query[a]
-        g = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        for k in range(offsets[a], offsets[a + 1]):
-            j = indices[k]
-            d0, d1, d2 = offset(x, i, j)
-            f = grad_factor(np.sqrt(d0 * d0 + d1 * d1 + d2 * d2), h_inv, dwfac) * vol[j]
-            du2 = (u[j, 2] - u[i, 2]) * f if dim == 3 else 0.0
-            g = outer_acc(g, (u[j, 0] - u[i, 0]) * f, (u[j, 1] - u[i, 1]) * f, du2, d0, d1, d2)
-        for p in range(dim):
-            for q in range(dim):
-                out[i, p, q] = g[3 * p + q]
+    buf, n_tasks = task_buffers(query.size, offsets, 8)
+    for task in prange(n_tasks):
+        for a in range(task * ROWS_PER_TASK, min((task + 1) * ROWS_PER_TASK, query.size)):
+            i = query[a]
+            lo = offsets[a]
+            n_pairs = offsets[a + 1] - lo
+            xi0 = x[i, 0]
+            xi1 = x[i, 1]
+            xi2 = x[i, 2] if three else 0.0
+            for k in range(n_pairs):  # gathered, then summed (``task_buffers``)
+                j = indices[lo + k]
+                d0 = xi0 - x[j, 0]
+                d1 = xi1 - x[j, 1]
+                d2 = xi2 - x[j, 2] if three else 0.0
+                buf[task, 0, k] = d0 * d0 + d1 * d1 + d2 * d2
+                buf[task, 1, k] = d0
+                buf[task, 2, k] = d1
+                buf[task, 3, k] = d2
+                buf[task, 4, k] = vol[j]
+                buf[task, 5, k] = u[j, 0] - u[i, 0]
+                buf[task, 6, k] = u[j, 1] - u[i, 1]
+                buf[task, 7, k] = u[j, 2] - u[i, 2] if three else 0.0
+            g = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            for k in range(n_pairs):
+                f = grad_factor(np.sqrt(buf[task, 0, k]), h_inv, dwfac) * buf[task, 4, k]
+                g = outer_acc(g, buf[task, 5, k] * f, buf[task, 6, k] * f, buf[task, 7, k] * f,
+                              buf[task, 1, k], buf[task, 2, k], buf[task, 3, k])
+            for p in range(dim):
+                for q in range(dim):
+                    out[i, p, q] = g[3 * p + q]
 
 
 @njit(inline="always", cache=True)
@@ -256,49 +313,77 @@ def viscous_sps_accel(x, u, mass, rho, tau, query, offsets, indices, h, dwfac, n
     if use_tau:
         for j in prange(tau.shape[0]):
             _pack_symmetric(tau, j, 1.0 / (rho[j] * rho[j]), tau_rho2)
-    for a in prange(query.size):
-        i = query[a]
-        a0 = a1 = a2 = 0.0
-        nu_i = nu + nu_half[i]
-        # a laminar run's loop has no stress term at all (and no branch in it: it vectorises)
+    three = dim == 3
+    buf, n_tasks = task_buffers(query.size, offsets, 13 if use_tau else 7)
+    for task in prange(n_tasks):
+        for a in range(task * ROWS_PER_TASK, min((task + 1) * ROWS_PER_TASK, query.size)):
+            i = query[a]
+            _viscous_row(x, u, mass, rho, tau_rho2, nu + nu_half[i], nu_half, i, offsets[a], offsets[a + 1],
+                         indices, h_inv, dwfac, eta2, use_tau, three, buf, task, out)
+
+
+@njit(inline="always", cache=True)
+def _viscous_row(x, u, mass, rho, tau_rho2, nu_i, nu_half, i, lo, hi, indices, h_inv, dwfac, eta2, use_tau,
+                 three, buf, task, out):
+    """Row i of ``viscous_sps_accel``: its pairs gathered into ``buf[task]``, then summed
+    (``task_buffers``). With the stress, sum_j M_j F_ij (T_j + T_i) r_ij, T = tau / rho^2: T_i leaves the
+    sum, as T_i sum_j M_j F_ij r_ij."""
+    n_pairs = hi - lo
+    xi0 = x[i, 0]
+    xi1 = x[i, 1]
+    xi2 = x[i, 2] if three else 0.0
+    rho_i = rho[i]
+    for k in range(n_pairs):
+        j = indices[lo + k]
+        d0 = xi0 - x[j, 0]
+        d1 = xi1 - x[j, 1]
+        d2 = xi2 - x[j, 2] if three else 0.0
+        buf[task, 0, k] = d0 * d0 + d1 * d1 + d2 * d2
+        buf[task, 1, k] = mass[j]
+        buf[task, 2, k] = nu_i + nu_half[j]
+        buf[task, 3, k] = rho_i + rho[j]
+        buf[task, 4, k] = u[i, 0] - u[j, 0]
+        buf[task, 5, k] = u[i, 1] - u[j, 1]
+        buf[task, 6, k] = u[i, 2] - u[j, 2] if three else 0.0
         if use_tau:
-            # sum_j M_j F_ij (T_j + T_i) r_ij with T = tau / rho^2: T_i leaves the sum,
-            # as T_i sum_j M_j F_ij r_ij
-            s0 = s1 = s2 = 0.0
-            for k in range(offsets[a], offsets[a + 1]):
-                j = indices[k]
-                d0, d1, d2 = offset(x, i, j)
-                r2 = d0 * d0 + d1 * d1 + d2 * d2
-                r = np.sqrt(r2)
-                c = _morris(mass[j], nu_i + nu_half[j], rho[i] + rho[j], r, r2, h_inv, dwfac, eta2)
-                mf = mass[j] * grad_factor(r, h_inv, dwfac)  # grad_i W_ij = f r_ij
-                e0, e1, e2 = mf * d0, mf * d1, mf * d2
-                s0 += e0
-                s1 += e1
-                s2 += e2
-                t0, t1, t2 = _packed_dot(tau_rho2, j, e0, e1, e2)
-                a0 += c * (u[i, 0] - u[j, 0]) + t0
-                a1 += c * (u[i, 1] - u[j, 1]) + t1
-                if dim == 3:
-                    a2 += c * (u[i, 2] - u[j, 2]) + t2
-            t0, t1, t2 = _packed_dot(tau_rho2, i, s0, s1, s2)
-            a0 += t0
-            a1 += t1
-            a2 += t2
-        else:
-            for k in range(offsets[a], offsets[a + 1]):
-                j = indices[k]
-                d0, d1, d2 = offset(x, i, j)
-                r2 = d0 * d0 + d1 * d1 + d2 * d2
-                c = _morris(mass[j], nu_i + nu_half[j], rho[i] + rho[j], np.sqrt(r2), r2, h_inv, dwfac, eta2)
-                a0 += c * (u[i, 0] - u[j, 0])
-                a1 += c * (u[i, 1] - u[j, 1])
-                if dim == 3:
-                    a2 += c * (u[i, 2] - u[j, 2])
-        out[i, 0] = a0
-        out[i, 1] = a1
-        if dim == 3:
-            out[i, 2] = a2
+            buf[task, 7, k] = d0
+            buf[task, 8, k] = d1
+            buf[task, 9, k] = d2
+            t0, t1, t2 = _packed_dot(tau_rho2, j, d0, d1, d2)
+            buf[task, 10, k] = t0
+            buf[task, 11, k] = t1
+            buf[task, 12, k] = t2
+    a0 = a1 = a2 = 0.0
+    # a laminar run's loop has no stress term at all
+    if use_tau:
+        s0 = s1 = s2 = 0.0
+        for k in range(n_pairs):
+            r2 = buf[task, 0, k]
+            r = np.sqrt(r2)
+            c = _morris(buf[task, 1, k], buf[task, 2, k], buf[task, 3, k], r, r2, h_inv, dwfac, eta2)
+            mf = buf[task, 1, k] * grad_factor(r, h_inv, dwfac)  # grad_i W_ij = f r_ij
+            s0 += mf * buf[task, 7, k]
+            s1 += mf * buf[task, 8, k]
+            s2 += mf * buf[task, 9, k]
+            a0 += c * buf[task, 4, k] + mf * buf[task, 10, k]
+            a1 += c * buf[task, 5, k] + mf * buf[task, 11, k]
+            a2 += c * buf[task, 6, k] + mf * buf[task, 12, k]
+        t0, t1, t2 = _packed_dot(tau_rho2, i, s0, s1, s2)
+        a0 += t0
+        a1 += t1
+        a2 += t2
+    else:
+        for k in range(n_pairs):
+            r2 = buf[task, 0, k]
+            r = np.sqrt(r2)
+            c = _morris(buf[task, 1, k], buf[task, 2, k], buf[task, 3, k], r, r2, h_inv, dwfac, eta2)
+            a0 += c * buf[task, 4, k]
+            a1 += c * buf[task, 5, k]
+            a2 += c * buf[task, 6, k]
+    out[i, 0] = a0
+    out[i, 1] = a1
+    if three:
+        out[i, 2] = a2
 
 
 @njit(inline="always", cache=True)
@@ -331,46 +416,71 @@ def pressure_accel(x, p, mass, rho, rho0, lcorr, is_fs, skip, query, offsets, in
         b_p /= rho * rho
     else:
         w_p /= rho
-    for a in prange(query.size):
-        i = query[a]
-        a_i = b_p[i] if symmetric else -p[i]
-        scale = 1.0 if symmetric else 1.0 / rho0[i]
-        # s_own = sum_j c_ij r_ij takes L_i after the sum; only the symmetric corrected form needs each
-        # neighbour's L_j inside it (s_nbr = sum_j c_ij L_j r_ij), in a loop of its own
-        wj = 0.5 if (corrected and symmetric and not is_fs[i]) else 0.0
-        s0 = s1 = s2 = 0.0
-        n0 = n1 = n2 = 0.0
-        if wj == 0.0:
-            for k in range(offsets[a], offsets[a + 1]):
-                j = indices[k]
-                d0, d1, d2 = offset(x, i, j)
-                c = (a_i + b_p[j]) * w_p[j] * grad_factor(np.sqrt(d0 * d0 + d1 * d1 + d2 * d2), h_inv, dwfac)
-                s0 += c * d0  # the self-pair adds c r_ij = 0
-                s1 += c * d1
-                s2 += c * d2
-        else:
-            for k in range(offsets[a], offsets[a + 1]):
-                j = indices[k]
-                d0, d1, d2 = offset(x, i, j)
-                c = (a_i + b_p[j]) * w_p[j] * grad_factor(np.sqrt(d0 * d0 + d1 * d1 + d2 * d2), h_inv, dwfac)
-                s0 += c * d0
-                s1 += c * d1
-                s2 += c * d2
-                n0 += c * _row_dot(lcorr, j, 0, d0, d1, d2)
-                n1 += c * _row_dot(lcorr, j, 1, d0, d1, d2)
-                if dim == 3:
-                    n2 += c * _row_dot(lcorr, j, 2, d0, d1, d2)
-        s0, s1, s2 = s0 * scale, s1 * scale, s2 * scale
-        if corrected:
-            li = 1.0 - wj
-            for e in range(dim):
-                nbr = n0 if e == 0 else (n1 if e == 1 else n2)
-                out[i, e] = -(li * _row_dot(lcorr, i, e, s0, s1, s2) + wj * nbr)
-        else:
-            out[i, 0] = -s0
-            out[i, 1] = -s1
-            if dim == 3:
-                out[i, 2] = -s2
+    three = dim == 3
+    buf, n_tasks = task_buffers(query.size, offsets, 8)
+    for task in prange(n_tasks):
+        for a in range(task * ROWS_PER_TASK, min((task + 1) * ROWS_PER_TASK, query.size)):
+            i = query[a]
+            _pressure_row(x, p, b_p, w_p, rho0, lcorr, is_fs, i, offsets[a], offsets[a + 1], indices, h_inv,
+                          dwfac, corrected, symmetric, three, buf, task, out)
+
+
+@njit(inline="always", cache=True)
+def _pressure_row(x, p, b_p, w_p, rho0, lcorr, is_fs, i, lo, hi, indices, h_inv, dwfac, corrected, symmetric,
+                  three, buf, task, out):
+    """Row i of ``pressure_accel``: its pairs gathered into ``buf[task]``, then summed (``task_buffers``)."""
+    dim = 3 if three else 2
+    a_i = b_p[i] if symmetric else -p[i]
+    scale = 1.0 if symmetric else 1.0 / rho0[i]
+    # s_own = sum_j c_ij r_ij takes L_i after the sum; only the symmetric corrected form needs each
+    # neighbour's L_j inside it (s_nbr = sum_j c_ij L_j r_ij)
+    wj = 0.5 if (corrected and symmetric and not is_fs[i]) else 0.0
+    n_pairs = hi - lo
+    xi0 = x[i, 0]
+    xi1 = x[i, 1]
+    xi2 = x[i, 2] if three else 0.0
+    for k in range(n_pairs):
+        j = indices[lo + k]
+        d0 = xi0 - x[j, 0]
+        d1 = xi1 - x[j, 1]
+        d2 = xi2 - x[j, 2] if three else 0.0
+        buf[task, 0, k] = d0 * d0 + d1 * d1 + d2 * d2
+        buf[task, 1, k] = (a_i + b_p[j]) * w_p[j]
+        buf[task, 2, k] = d0
+        buf[task, 3, k] = d1
+        buf[task, 4, k] = d2
+        if wj != 0.0:
+            buf[task, 5, k] = _row_dot(lcorr, j, 0, d0, d1, d2)
+            buf[task, 6, k] = _row_dot(lcorr, j, 1, d0, d1, d2)
+            buf[task, 7, k] = _row_dot(lcorr, j, 2, d0, d1, d2) if three else 0.0
+    s0 = s1 = s2 = 0.0
+    n0 = n1 = n2 = 0.0
+    if wj == 0.0:
+        for k in range(n_pairs):
+            c = buf[task, 1, k] * grad_factor(np.sqrt(buf[task, 0, k]), h_inv, dwfac)
+            s0 += c * buf[task, 2, k]  # the self-pair adds c r_ij = 0
+            s1 += c * buf[task, 3, k]
+            s2 += c * buf[task, 4, k]
+    else:
+        for k in range(n_pairs):
+            c = buf[task, 1, k] * grad_factor(np.sqrt(buf[task, 0, k]), h_inv, dwfac)
+            s0 += c * buf[task, 2, k]
+            s1 += c * buf[task, 3, k]
+            s2 += c * buf[task, 4, k]
+            n0 += c * buf[task, 5, k]
+            n1 += c * buf[task, 6, k]
+            n2 += c * buf[task, 7, k]
+    s0, s1, s2 = s0 * scale, s1 * scale, s2 * scale
+    if corrected:
+        li = 1.0 - wj
+        for e in range(dim):
+            nbr = n0 if e == 0 else (n1 if e == 1 else n2)
+            out[i, e] = -(li * _row_dot(lcorr, i, e, s0, s1, s2) + wj * nbr)
+    else:
+        out[i, 0] = -s0
+        out[i, 1] = -s1
+        if dim == 3:
+            out[i, 2] = -s2
 
 
 @njit(parallel=True, cache=True)

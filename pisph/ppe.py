@@ -12,7 +12,15 @@ from numba import njit, prange
 
 from . import kinds
 from .kernel import FASTMATH, grad_factor, offset
-from .operators import DET_MIN, inverse_of, ppe_weight, transposed_product, volumes
+from .operators import (
+    DET_MIN,
+    ROWS_PER_TASK,
+    inverse_of,
+    ppe_weight,
+    task_buffers,
+    transposed_product,
+    volumes,
+)
 
 SOURCES = ("density_invariant", "divergence_free", "hs", "hs_ecs")
 
@@ -98,10 +106,6 @@ def first_moments(x, mass, rho, lcorr, rows, qpos, offsets, indices, h, dwfac, e
             out[i, 2] = q2
 
 
-#: list rows per task of the assembly's parallel loop, which holds one weight buffer per task
-ROWS_PER_TASK = 256
-
-
 @njit(parallel=True, cache=True, fastmath=FASTMATH)
 def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h, dwfac, eta2, moment, skip,
           det_min, lcorr_out, moment_out, raw_ptr, raw_col, raw_val, nnz, b, overflow):
@@ -112,25 +116,20 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h
     own pairs, L_i as scalars (``operators.inverse_of``), and a second loop over the row, over the
     F_ij V_j r_ij the first one kept (a buffer, not the positions gathered again: 8 ms a call less on the
     58k tank), then gives the correction (numba compiles the pass without what is None).
-    Each row in two loops: the weights a_ij of all its pairs (and L's sums), with no branch, then the
-    columns (``_columns``), which branch on each neighbour's kind. The first loop stores the weights, so it
-    vectorises only where LLVM knows the store cannot alias the gathers: numba tells it so (noalias) for a
-    prange body without aliased variables, so the body indexes arrays directly, passes none to an inlined
-    helper and takes no views, and L is inverted from its six sums as scalars (``operators.inverse_of``) and
-    written entry by entry (it was inverted after the loop from an array of the sums, which was no faster
-    and inverted twice for the first moments; 62.7 against 62.4 ms a call, best of 10). The assembly and
-    L per call on the 58k tank, one core, best of 25 interleaved calls, two runs on a throttled machine:
-    73.4 and 51.0 ms as two passes (``operators.correction_matrix``, then the rows in one branching loop),
-    66.3 and 47.2 ms with this loop scalar, 60.5 and 41.7 ms vectorised."""
+    Each row in three loops: its pairs gathered into the task's buffer (``operators.task_buffers``), the
+    weights a_ij of all its pairs (and L's sums) over the buffer alone, with no branch, which LLVM
+    vectorises, then the columns (``_columns``), which branch on each neighbour's kind. L is inverted from
+    its six sums as scalars (``operators.inverse_of``) and written entry by entry. The assembly and L per
+    call on the 58k tank, one core: 73.4 ms as two passes (``operators.correction_matrix``, then the rows
+    in one branching loop), 60.5 ms with the weights in a loop of their own that gathers as it goes (which
+    numba 0.68 leaves scalar), 41-45 ms gathered first."""
     dim = x.shape[1]
     h_inv = 1.0 / h
     # the volumes of L and of the consistent correction: zero for the neighbours in ``skip``
     # (operators.correction_matrix)
     vol_l = np.where(skip, 0.0, volumes(mass, rho))
-    longest = 0
-    for a in range(query.size):
-        longest = max(longest, offsets[a + 1] - offsets[a])
-    n_tasks = (query.size + ROWS_PER_TASK - 1) // ROWS_PER_TASK
+    pairs, n_tasks = task_buffers(query.size, offsets, 7)
+    longest = pairs.shape[2]
     weights = np.empty((n_tasks, longest))
     # the consistent correction of each pair, kept apart so that the row can be limited (``_limit``)
     consistent = moment is not None or moment_out is not None
@@ -157,14 +156,25 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h
             rho_i = rho[i]
             m0 = m1 = m2 = m3 = m4 = m5 = 0.0
             c0 = c1 = c2 = 0.0
-            for k in range(lo, hi):  # the self-pair and the skin's pairs weigh exactly 0
-                j = indices[k]
+            for k in range(hi - lo):  # gathered, then summed (operators.task_buffers)
+                j = indices[lo + k]
                 d0 = xi0 - x[j, 0]
                 d1 = xi1 - x[j, 1]
                 d2 = xi2 - x[j, 2] if three else 0.0
-                r2 = d0 * d0 + d1 * d1 + d2 * d2
+                pairs[task, 0, k] = d0 * d0 + d1 * d1 + d2 * d2
+                pairs[task, 1, k] = d0
+                pairs[task, 2, k] = d1
+                pairs[task, 3, k] = d2
+                pairs[task, 4, k] = vol_l[j]
+                pairs[task, 5, k] = mass[j]
+                pairs[task, 6, k] = rho[j]
+            for k in range(hi - lo):  # the self-pair and the skin's pairs weigh exactly 0
+                r2 = pairs[task, 0, k]
+                d0 = pairs[task, 1, k]
+                d1 = pairs[task, 2, k]
+                d2 = pairs[task, 3, k]
                 rr = np.sqrt(r2)
-                f = grad_factor(rr, h_inv, dwfac) * vol_l[j]
+                f = grad_factor(rr, h_inv, dwfac) * pairs[task, 4, k]
                 if lcorr_out is not None:
                     m0 -= f * d0 * d0
                     m1 -= f * d0 * d1
@@ -172,14 +182,14 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h
                     m3 -= f * d1 * d1
                     m4 -= f * d1 * d2
                     m5 -= f * d2 * d2
-                aij = ppe_weight(rr, r2, mass[j], rho_i, rho[j], h_inv, dwfac, eta2)
-                weights[task, k - lo] = aij
+                aij = ppe_weight(rr, r2, pairs[task, 5, k], rho_i, pairs[task, 6, k], h_inv, dwfac, eta2)
+                weights[task, k] = aij
                 if moment is not None:
-                    shifts[task, k - lo] = f * (q0 * d0 + q1 * d1 + q2 * d2)
+                    shifts[task, k] = f * (q0 * d0 + q1 * d1 + q2 * d2)
                 elif moment_out is not None:
-                    fd[task, 0, k - lo] = f * d0  # the shift f q_i . r_ij once q_i is known, below
-                    fd[task, 1, k - lo] = f * d1
-                    fd[task, 2, k - lo] = f * d2
+                    fd[task, 0, k] = f * d0  # the shift f q_i . r_ij once q_i is known, below
+                    fd[task, 1, k] = f * d1
+                    fd[task, 2, k] = f * d2
                     c0 -= aij * d0
                     c1 -= aij * d1
                     c2 -= aij * d2
