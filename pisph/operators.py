@@ -27,7 +27,9 @@ def task_buffers(n_rows, offsets, n_quantities):
     (scalar loads: the neighbours lie anywhere), then summed in a loop over the block alone, which LLVM
     vectorises: the square root and the division of each pair then run four at a time. Gathers and sums
     in one loop do not vectorise (gathers are dear on these cores), and the sqrt and division units bound
-    them: 8-9 ns a pair on the 58k tank, one core."""
+    them: 8-9 ns a pair on the 58k tank, one core. The gathers index with the neighbour's index as an
+    unsigned integer: numba then leaves out the wrap of a negative index at each load (the density's
+    gather 8.0 -> 6.5 ms a call, best of 20 interleaved)."""
     longest = 0
     for a in range(n_rows):
         longest = max(longest, offsets[a + 1] - offsets[a])
@@ -69,7 +71,7 @@ def density_rate(x, u, mass, rho, rho0, kind, query, offsets, indices, h, wfac, 
             ui1 = u[i, 1]
             ui2 = u[i, 2] if three else 0.0
             for k in range(n_pairs):
-                j = indices[lo + k]
+                j = np.uint64(indices[lo + k])  # unsigned: no negative-index wrap (task_buffers)
                 d0 = xi0 - x[j, 0]
                 d1 = xi1 - x[j, 1]
                 d2 = xi2 - x[j, 2] if three else 0.0
@@ -234,7 +236,7 @@ def velocity_gradient(x, u, mass, rho, query, offsets, indices, h, dwfac, out):
             xi1 = x[i, 1]
             xi2 = x[i, 2] if three else 0.0
             for k in range(n_pairs):  # gathered, then summed (``task_buffers``)
-                j = indices[lo + k]
+                j = np.uint64(indices[lo + k])
                 d0 = xi0 - x[j, 0]
                 d1 = xi1 - x[j, 1]
                 d2 = xi2 - x[j, 2] if three else 0.0
@@ -334,7 +336,7 @@ def _viscous_row(x, u, mass, rho, tau_rho2, nu_i, nu_half, i, lo, hi, indices, h
     xi2 = x[i, 2] if three else 0.0
     rho_i = rho[i]
     for k in range(n_pairs):
-        j = indices[lo + k]
+        j = np.uint64(indices[lo + k])
         d0 = xi0 - x[j, 0]
         d1 = xi1 - x[j, 1]
         d2 = xi2 - x[j, 2] if three else 0.0
@@ -440,7 +442,7 @@ def _pressure_row(x, p, b_p, w_p, rho0, lcorr, is_fs, i, lo, hi, indices, h_inv,
     xi1 = x[i, 1]
     xi2 = x[i, 2] if three else 0.0
     for k in range(n_pairs):
-        j = indices[lo + k]
+        j = np.uint64(indices[lo + k])
         d0 = xi0 - x[j, 0]
         d1 = xi1 - x[j, 1]
         d2 = xi2 - x[j, 2] if three else 0.0
