@@ -157,7 +157,7 @@ def _rows(x, mass, rho, col, off, fix, rhs_v, query, rowpos, offsets, indices, h
             m0 = m1 = m2 = m3 = m4 = m5 = 0.0
             c0 = c1 = c2 = 0.0
             for k in range(hi - lo):  # gathered, then summed (operators.task_buffers)
-                j = np.uint64(indices[lo + k])  # unsigned (operators.task_buffers)
+                j = np.uint64(indices[lo + k])  # unsigned: no negative-index wrap
                 d0 = xi0 - x[j, 0]
                 d1 = xi1 - x[j, 1]
                 d2 = xi2 - x[j, 2] if three else 0.0
