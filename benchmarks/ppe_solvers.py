@@ -8,11 +8,14 @@ effect on the physics.
    the solve) and whether the unknowns were renumbered since the last solve (``invalidate``, a
    neighbour-list rebuild, which forces a new preconditioner). The run itself is not changed: the
    solver's methods are wrapped on the instance, in this script only.
-   Sets: the 2D dam break (cases/dam_break_2d.toml, dx = 0.03 m) at t = 0.3 s, and the 3D cylinder
+   Sets: the 2D dam break (cases/dam_break_2d.toml, dx = 0.03 m, and 0.016 m near linalg.AUTO_AMG_FROM)
+   at t = 0.3 s, and the 3D cylinder
    channel (cases/roulund2005_coarse.toml) after 30 steps at dx = 0.05 m (29 000 unknowns) and at
    dx = 0.075 m (9 000).
-2. Grid. On each set: KSP (bcgs, gmres, cg) x PC (BoomerAMG with PETSc's defaults, the code's tuned set
-   BOOMERAMG_TUNED (+ strong threshold 0.5 in 3D), a lean set, GAMG, Jacobi, SSOR, ILU(0)) x rtol,
+2. Grid. On each set: KSP (bcgs, gmres, cg; bcgs and gmres preconditioned from the right, as the code
+   runs them: linalg.RIGHT_PRECONDITIONED) x PC (BoomerAMG with PETSc's defaults, the code's tuned set
+   BOOMERAMG_TUNED (+ strong threshold 0.5 in 3D), a lean set, GAMG, Jacobi, SSOR sweeps at omega 1
+   (PETSc's default) and at the code's linalg.SSOR_OMEGA, the same SSOR by Eisenstat's trick, ILU(0)) x rtol,
    warm-started as in the run, each solve from a fresh KSP: set-up (PCSetUp) and solve time, iterations,
    converged reason, the true relative residual |b - A x| / |b| (the worst), on a few matrices of the
    sequence, the matrices in the outer loop so that a combination's samples lie minutes apart; the same
@@ -35,7 +38,7 @@ effect on the physics.
    error, the PETSc calls' CPU time, the run's wall time and the mean iterations per step, per rtol.
 
 Writes DIR/ppe_solvers.json and DIR/ppe_solvers.png (DIR: benchmarks/results) and prints the summary:
-the fastest combination at each size against the code's defaults (BiCGStab; ``auto``: linalg.auto_pc,
+the fastest combination at each size against the code's defaults (GMRES; ``auto``: linalg.auto_pc,
 which this study set; solver.pc_reuse).
 
     .venv/bin/python benchmarks/ppe_solvers.py [--quick] [--sets dam_break_2d,channel_3d] [--out DIR]
@@ -64,6 +67,8 @@ from pisph.linalg import (
     AUTO_AMG_FROM_3D,
     BOOMERAMG_TUNED,
     PREFIX,
+    RIGHT_PRECONDITIONED,
+    SSOR_OMEGA,
     PETSc,
     PressureSolver,
     SolverError,
@@ -84,6 +89,9 @@ KS = (1, 3, 5, 10)
 SETS = {
     "dam_break_2d": ("cases/dam_break_2d.toml", ["time.t_end=0.6"], 0.3, 0,
                      ([], 10, 3), (["discretisation.dx=0.1"], 3, 1)),
+    # 7 770 unknowns: where 2D ILU and BoomerAMG cross (linalg.AUTO_AMG_FROM)
+    "dam_break_2d_mid": ("cases/dam_break_2d.toml", ["time.t_end=0.6", "discretisation.dx=0.016"], 0.3, 0,
+                         ([], 5, 2), None),
     "channel_3d": ("cases/roulund2005_coarse.toml", [], 0.0, 30,
                    ([], 10, 3), (["discretisation.dx=0.1"], 3, 1)),
     "channel_3d_coarse": ("cases/roulund2005_coarse.toml", ["discretisation.dx=0.075"], 0.0, 30,
@@ -93,7 +101,7 @@ SETS = {
     "flume_3d_fine": ("cases/roulund2005_fixed_bed.toml", ["discretisation.dx=0.03"], 0.0, 2,
                       ([], 3, 1), None),
 }
-DEFAULT_SETS = ("dam_break_2d", "channel_3d", "channel_3d_coarse")
+DEFAULT_SETS = ("dam_break_2d", "dam_break_2d_mid", "channel_3d", "channel_3d_coarse")
 QUICK_T_CAPTURE, QUICK_STEPS = 0.05, 2
 
 
@@ -115,7 +123,9 @@ def pc_sets(dim: int) -> dict[str, dict[str, str]]:
                            "0.5" if dim == 3 else "0.25"},
         "gamg": {"pc_type": "gamg", "pc_gamg_sym_graph": "true"},  # the matrices are not symmetric
         "jacobi": {"pc_type": "jacobi"},
-        "sor": {"pc_type": "sor"},  # PETSc's default: symmetric (SSOR) local sweeps, omega 1
+        "sor omega 1": {"pc_type": "sor", "pc_sor_omega": "1"},  # PETSc's default: SSOR sweeps, omega 1
+        "sor": {"pc_type": "sor", "pc_sor_omega": SSOR_OMEGA},  # auto in 3D on several ranks
+        "eisenstat": {"pc_type": "eisenstat", "pc_eisenstat_omega": SSOR_OMEGA},  # auto in 3D on one rank
         "ilu": {"pc_type": "ilu"},  # ILU(0); on several ranks the code uses bjacobi with ILU blocks
     }
 
@@ -226,7 +236,8 @@ def solve_once(A, rec: dict, ksp_type: str, pc_opts: dict, rtol: float, atol: fl
     PC set-up and of the solve."""
     _clear_options(BENCH)
     opts = PETSc.Options()
-    for k, v in {"ksp_type": ksp_type, **pc_opts}.items():
+    side = {"ksp_pc_side": "right"} if ksp_type in RIGHT_PRECONDITIONED else {}
+    for k, v in {"ksp_type": ksp_type, **side, **pc_opts}.items():
         opts.setValue(BENCH + k, v)
     ksp = PETSc.KSP().create(comm=PETSc.COMM_SELF)
     ksp.setOptionsPrefix(BENCH)

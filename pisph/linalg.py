@@ -35,14 +35,22 @@ BOOMERAMG_TUNED = {
 }
 
 
-#: ``pc_type = "auto"`` (benchmarks/ppe_solvers.py, PPE matrices of real runs, BiCGStab at rtol 1e-6, warm
-#: started): in 2D ILU below AUTO_AMG_FROM unknowns (dam break, 2 229: 3.8 ms a solve against 7.5 ms with
-#: tuned BoomerAMG). In 3D point Jacobi below AUTO_AMG_FROM_3D: the matrices are diagonally dominant and
-#: the warm start is good, so 27-41 iterations cost less than BoomerAMG's set-up alone (cylinder channel,
-#: 28 904 unknowns: 96 ms against 192 ms; 9 111: 21 ms against 47 ms); Jacobi's iterations grow as
-#: N^(1/3) and AMG's cost as N, which puts the crossover near 250 000 unknowns (extrapolated).
-AUTO_AMG_FROM = 20_000
+#: ``pc_type = "auto"`` (benchmarks/ppe_solvers.py, PPE matrices of real runs, GMRES at rtol 1e-6, warm
+#: started; CPU ms a solve, one core, 2026-12-25). In 2D ILU below AUTO_AMG_FROM unknowns, tuned BoomerAMG
+#: above (dam break, 2 226: 4.9 against 6.7; 7 770: 28.3 against 22.2; 20 033: 204 against 114). In 3D
+#: SSOR with omega = SSOR_OMEGA below AUTO_AMG_FROM_3D, BoomerAMG above: the matrices are diagonally
+#: dominant and the warm start is good, so 13-16 iterations cost less than BoomerAMG's set-up alone
+#: (cylinder channel, 29 229: 95 against 257; the paper's flume at dx = 0.03 m, 279 324: 3.37 s against
+#: 3.13 s). On one rank SSOR runs as PETSc's Eisenstat trick, whose sweeps cost one mat-vec together: the
+#: solve takes 0.4-0.5 of BiCGStab + Jacobi's, the code's until 2026-12-25 (tank of 42 025 unknowns: 121
+#: against 241; channel: 77 against 213). PETSc 3.18 has no parallel Eisenstat, so on several ranks
+#: ``auto`` takes local SSOR sweeps ("sor"), which cost twice as much a sweep: 0.55-0.65 of Jacobi's.
+AUTO_AMG_FROM = 5_000
 AUTO_AMG_FROM_3D = 250_000
+#: over-relaxation of the SSOR sweeps: 13 and 16 iterations on the tank and the channel, against 19 and 23
+#: at omega = 1 (PETSc's default); 1.6-1.8 save one more iteration in 3D, but the dam break's count
+#: turns up at 1.7 (44, 34, 44 iterations at 1.5, 1.6, 1.7)
+SSOR_OMEGA = "1.5"
 
 
 def auto_pc(n_global: int, dim: int, ranks: int = 1) -> str:
@@ -50,12 +58,27 @@ def auto_pc(n_global: int, dim: int, ranks: int = 1) -> str:
     if n_global >= (AUTO_AMG_FROM_3D if dim == 3 else AUTO_AMG_FROM):
         return "hypre"
     if dim == 3:
-        return "jacobi"
+        return "eisenstat" if ranks == 1 else "sor"
     return "ilu" if ranks == 1 else "bjacobi"  # ILU is serial in PETSc: ILU blocks across ranks
 
 
 #: preconditioners whose set-up is a pass over the matrix: reusing them saves nothing
-CHEAP_PCS = ("jacobi", "pbjacobi", "none", "sor")
+CHEAP_PCS = ("jacobi", "pbjacobi", "none", "sor", "eisenstat")
+
+def rank_problem(pc_type: str, ranks: int) -> str | None:
+    """Why the PC ``pc_type`` cannot run on ``ranks`` ranks, or None (checked before a run builds its scene:
+    PETSc's own error comes at the first solve)."""
+    if pc_type == "eisenstat" and ranks > 1:
+        return (f'"eisenstat" runs on one rank only (PETSc has no parallel Eisenstat SSOR); on {ranks} ranks '
+                'use "sor" (SSOR sweeps within each rank) or "auto"')
+    return None
+
+
+#: KSP types preconditioned from the right, so that their convergence test reads the true residual
+#: |b - A x| / |b|: left-preconditioned, BiCGStab's true residual reached 2-5 times rtol (BoomerAMG on the
+#: dam break, SSOR on the tank), and right-preconditioned GMRES takes as many iterations or fewer (ILU
+#: on the dam break at 20 033 unknowns: 70 against 115)
+RIGHT_PRECONDITIONED = ("gmres", "fgmres", "lgmres", "bcgs")
 
 
 class SolverError(RuntimeError):
@@ -118,13 +141,20 @@ class PressureSolver:
         self.comm = _mpi_comm(domain)
         self.dim = dim
         opts = PETSc.Options()
-        for k, v in (cli_options or {}).items():
+        for k in opts.getAll():  # the database is the process's: a solver made before must not leak in
+            if k.startswith(PREFIX):
+                opts.delValue(k)
+        cli = cli_options or {}
+        for k, v in cli.items():
             opts.setValue(PREFIX + k, v)
-        self.auto = solver_cfg.pc_type == "auto" and "pc_type" not in (cli_options or {})
+        self.auto = solver_cfg.pc_type == "auto" and "pc_type" not in cli
         pc_type = "hypre" if solver_cfg.pc_type == "auto" else solver_cfg.pc_type
         defaults = {"ksp_type": solver_cfg.ksp_type,
                     "ksp_rtol": repr(solver_cfg.rtol), "ksp_atol": repr(solver_cfg.atol),
-                    "ksp_max_it": str(solver_cfg.max_it)}
+                    "ksp_max_it": str(solver_cfg.max_it),
+                    "pc_sor_omega": SSOR_OMEGA, "pc_eisenstat_omega": SSOR_OMEGA}
+        if cli.get("ksp_type", solver_cfg.ksp_type) in RIGHT_PRECONDITIONED:
+            defaults["ksp_pc_side"] = "right"
         if not self.auto:
             defaults["pc_type"] = pc_type
         if pc_type == "hypre":
@@ -134,7 +164,7 @@ class PressureSolver:
                 defaults["pc_hypre_boomeramg_strong_threshold"] = "0.5"
         defaults.update(dict(solver_cfg.petsc))
         for k, v in defaults.items():
-            if not (cli_options and k in cli_options):  # the command line wins
+            if k not in cli:  # the command line wins
                 opts.setValue(PREFIX + k, v)
         self.ksp = PETSc.KSP().create(comm=self.comm)
         self.ksp.setOptionsPrefix(PREFIX)

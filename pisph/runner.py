@@ -12,17 +12,17 @@ from pathlib import Path
 
 import numpy as np
 
-from decomposition import Domain, build_on_root, make_domain
+from decomposition import Domain, build_on_root, make_domain, run_ranks
 
 from . import kinds
-from .case import Case, dump_case_toml
+from .case import Case, CaseError, dump_case_toml
 from .diagnostics import SimulationError
 from .geometry import build_scene
 from .io.checkpoint import read_checkpoint, write_checkpoint
 from .io.probes import BalanceWriter, ProbeWriter, interpolate_probes
 from .io.rundir import prepare_run_dir, setup_logging
 from .io.snapshots import SnapshotWriter
-from .linalg import PressureSolver, SolverError
+from .linalg import PressureSolver, SolverError, rank_problem
 from .scheme import SKIN, ISPHStep
 
 log = logging.getLogger("pisph")
@@ -116,6 +116,11 @@ class Simulation:
         """``parallel`` False keeps a run on its own rank under mpirun (the serial reference of the
         rank-count tests); ``mpi_comm`` runs it on a sub-communicator instead of COMM_WORLD."""
         self.case = case
+        pc_type = (petsc_options or {}).get("pc_type", case.solver.pc_type)
+        problem = rank_problem(pc_type, run_ranks(parallel, mpi_comm))
+        if problem:
+            where = "-ppe_pc_type" if "pc_type" in (petsc_options or {}) else "solver.pc_type"
+            raise CaseError(f"{case.path}: {where} {problem}")
         out = Path(case.output.dir)
         # a restart takes the particles from its checkpoint, not from the packing
         scene = build_on_root(lambda: build_scene(case, pack=restart is None), _without_particles, parallel,

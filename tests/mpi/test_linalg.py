@@ -13,8 +13,9 @@ from .conftest import MPI_COMM
 
 def test_distributed_matrix_solves_the_system():
     """The same tridiagonal system, its rows in uneven blocks over the ranks, is solved to numpy's
-    answer with Jacobi and BoomerAMG (a wrong first row, 0 on every rank, fails it: checked). A middle
-    rank's rows hold entries both sides of its own columns."""
+    answer with Jacobi, SSOR sweeps within each rank (what ``auto`` takes in 3D on several ranks: PETSc
+    has no parallel Eisenstat) and BoomerAMG (a wrong first row, 0 on every rank, fails it: checked). A
+    middle rank's rows hold entries both sides of its own columns."""
     n = 301
     indptr, cols, vals, a = poisson_1d(n, 0.03)
     b = np.cos(np.arange(n) * 0.1)
@@ -25,9 +26,11 @@ def test_distributed_matrix_solves_the_system():
     mine = indptr[lo: hi + 1] - indptr[lo]
     k = slice(indptr[lo], indptr[hi])
     dom = ParallelDomain(np.zeros(3), np.ones(3), np.zeros(3, bool), 0.1, MPI_COMM)
-    for pc in ("jacobi", "hypre"):
+    for pc in ("jacobi", "sor", "auto", "hypre"):
         solver = PressureSolver(cfg(1, pc), dom, dim=3)
         x, info = solver.solve(mine, cols[k], vals[k], b[lo:hi], np.zeros(hi - lo), n, int(lo))
+        if pc == "auto":
+            assert solver.ksp.getPC().getType() == ("sor" if size > 1 else "eisenstat")
         np.testing.assert_allclose(x, exact[lo:hi], rtol=0, atol=1e-7 * np.abs(exact).max())
         assert info.residual < 1e-8
 

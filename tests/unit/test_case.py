@@ -104,7 +104,7 @@ def test_minimal_case_loads_with_defaults(tmp_path, gtype, dim):
     assert (t.viscous_number, t.force_number, t.velocity_scale) == (0.125, 0.25, 0.0)
     so = c.solver
     assert (so.ksp_type, so.pc_type, so.rtol, so.atol, so.max_it, so.petsc) == \
-        ("bcgs", "auto", 1e-6, 1e-9, 2000, ())
+        ("gmres", "auto", 1e-6, 1e-9, 2000, ())
     o = c.output
     assert o.dir == f"runs/{gtype}_{dim}d"
     assert o.every == pytest.approx(0.05) and o.checkpoint_every == o.every

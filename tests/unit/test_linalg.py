@@ -88,3 +88,57 @@ def test_split_rows_keeps_every_entry_in_its_block():
         again[r, oj[o]] += ov[o]
     np.testing.assert_array_equal(again, dense)
     assert di.dtype == oi.dtype == np.int32 and dj.dtype == oj.dtype == np.int32
+
+
+def badly_scaled(n, seed=3):
+    """A nonsymmetric, diagonally dominant system whose rows are scaled by factors 1e-3 to 1e3 (a PPE's
+    Dirichlet rows and its interior rows differ so): a left-preconditioned residual, scaled by the PC, can
+    look converged while |b - A x| / |b| is not."""
+    indptr, cols, vals, a = poisson_1d(n, 0.3)
+    scale = 10.0 ** np.random.default_rng(seed).uniform(-3, 3, n)
+    rows = np.repeat(np.arange(n), np.diff(indptr))
+    return indptr, cols, vals * scale[rows], a * scale[:, None]
+
+
+@pytest.mark.parametrize("ksp_type,pc_type", [("gmres", "auto"), ("gmres", "sor"), ("bcgs", "auto")])
+def test_convergence_test_reads_the_true_residual(ksp_type, pc_type):
+    # right-preconditioned (linalg.RIGHT_PRECONDITIONED), the KSP stops on |b - A x| / |b| <= rtol itself;
+    # left-preconditioned, GMRES stops here at a true residual of 6.7e-6 with Eisenstat's SSOR and 2.6e-6
+    # with SSOR sweeps (rtol 1e-6; ILU(0) is exact on this tridiagonal matrix, so it is not tried)
+    n = 300
+    indptr, cols, vals, a = badly_scaled(n)
+    b = np.random.default_rng(4).normal(size=n) * np.abs(a).max(axis=1)
+    c = SimpleNamespace(ksp_type=ksp_type, pc_type=pc_type, rtol=1e-6, atol=1e-300, max_it=2000, pc_reuse=1,
+                        petsc=())
+    x, info = PressureSolver(c, dim=3).solve(indptr, cols, vals, b, np.zeros(n), n)
+    assert info.reason > 0
+    assert info.residual <= 1.0001e-6
+    np.testing.assert_allclose(a @ x, b, rtol=0, atol=1e-6 * 1.0001 * np.linalg.norm(b))
+
+
+def test_auto_takes_ssor_in_3d_and_boomeramg_past_the_crossover():
+    # the 3D auto choice on this system: Eisenstat's SSOR on one rank, BoomerAMG from AUTO_AMG_FROM_3D on
+    from pisph import linalg
+
+    n = 200
+    indptr, cols, vals, a = poisson_1d(n, 0.02)
+    b = np.linspace(1.0, 2.0, n)
+    for amg_from, pc in ((10**9, "eisenstat"), (100, "hypre")):
+        old = linalg.AUTO_AMG_FROM_3D
+        linalg.AUTO_AMG_FROM_3D = amg_from
+        try:
+            s = PressureSolver(SimpleNamespace(ksp_type="gmres", pc_type="auto", rtol=1e-8, atol=1e-300,
+                                               max_it=500, pc_reuse=2, petsc=()), dim=3)
+            x, info = s.solve(indptr, cols, vals, b, np.zeros(n), n)
+            assert s.ksp.getPC().getType() == pc
+        finally:
+            linalg.AUTO_AMG_FROM_3D = old
+        np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-6)
+
+
+def test_eisenstat_is_refused_on_several_ranks_before_the_run_starts():
+    from pisph.linalg import rank_problem
+
+    assert rank_problem("eisenstat", 1) is None and rank_problem("sor", 4) is None
+    msg = rank_problem("eisenstat", 2)
+    assert '"sor"' in msg and '"auto"' in msg and "2 ranks" in msg
