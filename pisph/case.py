@@ -619,8 +619,8 @@ SCHEMA: dict[str, SectionSpec] = {
         ), (_cmp("time", "dt_max", ">", "dt_min"),)),
         SectionSpec("solver", "PETSc solver of the pressure Poisson equation (options prefix -ppe_)", (
             KeySpec("ksp_type", "str", "PETSc KSP type (GMRES and BiCGStab are preconditioned from the "
-                    "right: their convergence test reads the true residual)", default="gmres",
-                    pattern=_PETSC_TYPE_RE),
+                    "right: their convergence test reads the true residual, or Eisenstat's form of it)",
+                    default="gmres", pattern=_PETSC_TYPE_RE),
             KeySpec("pc_type", "str", "PETSc PC type; auto: in 2D ILU below 5 000 unknowns, in 3D SSOR "
                     "(omega 1.5; Eisenstat's form on one rank, sweeps within each rank on several) below "
                     "250 000, tuned BoomerAMG above (benchmarks/ppe_solvers.py); \"eisenstat\" runs on "

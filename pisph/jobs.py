@@ -4,10 +4,10 @@ The estimate: the case's particle count (the scene builder's), its step count (t
 dt, plus 30 % as the flow speeds up), and the cost of a particle-step on one rank measured here
 (``COST_PER_RANK``: the coarse flume cases on 2 ranks, 3D, and the dam break, 2D; ``COST_PER_RANK_AMG_3D``
 where the PPE goes to BoomerAMG, measured on the paper's flume), at an assumed parallel efficiency of 80 %
-on one node and 60 % across nodes. Memory: ``BYTES_PER_PARTICLE`` plus a rank's Python/PETSc footprint,
-plus on rank 0's node the whole scene, which that rank builds and hands out at start-up. A request under
-the estimate is allowed (the job checkpoints at the limit and requeues itself) but warned about; an
-impossible one is refused."""
+on one node and 60 % across nodes. Memory: ``BYTES_PER_PARTICLE`` (``BYTES_PER_PARTICLE_AMG_3D`` where
+the PPE goes to BoomerAMG) plus a rank's Python/PETSc footprint, plus on rank 0's node the whole scene,
+which that rank builds and hands out at start-up. A request under the estimate is allowed (the job
+checkpoints at the limit and requeues itself) but warned about; an impossible one is refused."""
 
 from __future__ import annotations
 
@@ -78,7 +78,7 @@ def hms(sec: float) -> str:
 def estimate(case, req: Request) -> Estimate:
     import numpy as np
 
-    from .geometry.scenes import BYTES_PER_PARTICLE, build_unchecked
+    from .geometry.scenes import BYTES_PER_PARTICLE, BYTES_PER_PARTICLE_AMG_3D, build_unchecked
     from .timestep import next_dt
 
     # without the laptop's memory check (the job runs elsewhere), and without the packing round a pile,
@@ -89,9 +89,11 @@ def estimate(case, req: Request) -> Estimate:
     dt = next_dt(case.time, case.discretisation.dx, case.h, vel, case.physics.nu, acc, 0.0, acc)
     steps = int(math.ceil(1.3 * case.time.t_end / dt))
     eff = 1.0 if req.ranks == 1 else (0.8 if req.nodes == 1 else 0.6)
-    rate = COST_PER_RANK_AMG_3D if _takes_amg(case, st) else COST_PER_RANK[case.dim]
+    amg = _takes_amg(case, st)
+    rate = COST_PER_RANK_AMG_3D if amg else COST_PER_RANK[case.dim]
     wall = st.n * steps / (rate * req.ranks * eff)
-    mem = (st.n * (BYTES_PER_PARTICLE[case.dim] / req.nodes + BUILD_BYTES_PER_PARTICLE)
+    per_particle = BYTES_PER_PARTICLE_AMG_3D if amg else BYTES_PER_PARTICLE[case.dim]
+    mem = (st.n * (per_particle / req.nodes + BUILD_BYTES_PER_PARTICLE)
            + req.ntasks_per_node * RANK_OVERHEAD_BYTES)
     return Estimate(st.n, steps, wall, mem)
 

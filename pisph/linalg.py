@@ -75,9 +75,11 @@ def rank_problem(pc_type: str, ranks: int) -> str | None:
 
 
 #: KSP types preconditioned from the right, so that their convergence test reads the true residual
-#: |b - A x| / |b|: left-preconditioned, BiCGStab's true residual reached 2-5 times rtol (BoomerAMG on the
-#: dam break, SSOR on the tank), and right-preconditioned GMRES takes as many iterations or fewer (ILU
-#: on the dam break at 20 033 unknowns: 70 against 115)
+#: |b - A x| / |b| (with Eisenstat's SSOR, the residual of Eisenstat's transformed system, which stays
+#: within 1.5 rtol of the true one in benchmarks/ppe_solvers.py): left-preconditioned, the true residual
+#: reached 2-5 times rtol (BiCGStab + BoomerAMG on the dam break, GMRES + SSOR on the tank), and
+#: right-preconditioned GMRES takes as many iterations or fewer (ILU on the dam break at 20 033
+#: unknowns: 70 against 115)
 RIGHT_PRECONDITIONED = ("gmres", "fgmres", "lgmres", "bcgs")
 
 

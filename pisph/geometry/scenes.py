@@ -184,8 +184,12 @@ BUILDERS = {"flume": flume, "tank": tank, "dam_break": dam_break, "channel": cha
             "periodic_box": periodic_box}
 
 
-#: bytes per particle of a running case (fields, CSR neighbours, PPE rows), an upper order of magnitude
-BYTES_PER_PARTICLE = {2: 700, 3: 1600}
+#: bytes per particle of a running case (fields, CSR neighbours, PPE matrix, the KSP's vectors): the
+#: marginal peak RSS of benchmarks/throughput.py (2026-12-25, GMRES): the 2D dam break 1 750-1 790, the 3D
+#: tank 1 725 with SSOR; 3D cases past ``linalg.AUTO_AMG_FROM_3D`` need BYTES_PER_PARTICLE_AMG_3D
+BYTES_PER_PARTICLE = {2: 1800, 3: 1800}
+#: the same with BoomerAMG's hierarchy, kept between solves (the 3D tank with pc_type "hypre": 3 266)
+BYTES_PER_PARTICLE_AMG_3D = 3300
 
 
 def extent(case) -> list[float]:
