@@ -18,6 +18,58 @@ def flags(method: str, threshold: float, rows: np.ndarray, rho: np.ndarray, rho0
     return fs
 
 
+#: a fluid particle with fewer than this share of a full lattice's support particles is free surface,
+#: whatever its density: 14 of 21 in 2D, 39 of 57 in 3D. Below a flat surface the top layer keeps 13 of 21
+#: (2D) and 39 of 57 (3D), the next one 18 and 52, so the guard reaches no deeper than the density
+#: criterion there; it takes droplets and sheets a particle or two thick (``sparse_supports``)
+SPARSE_SUPPORT = 0.7
+
+
+def min_support(dim: int, h_factor: float) -> int:
+    """The least number of particles within 2h (the particle itself included) of an interior particle."""
+    return int(SPARSE_SUPPORT * lattice_support(dim, h_factor))
+
+
+def lattice_support(dim: int, h_factor: float) -> int:
+    """Particles of a full lattice within the support 2h of one of them, itself included (21 in 2D and
+    57 in 3D at h = 1.2 dx)."""
+    r = np.arange(-3, 4)
+    pts = np.stack(np.meshgrid(*([r] * dim), indexing="ij"), axis=-1).reshape(-1, dim)
+    return int(np.count_nonzero(np.linalg.norm(pts, axis=1) < 2.0 * h_factor))
+
+
+@njit(parallel=True, cache=True)
+def sparse_supports(x, kind, rows, offsets, indices, h, min_count, out):
+    """Flag the fluid rows with fewer than ``min_count`` particles within 2h, themselves included (a
+    droplet, a thin sheet), as free surface. A few particles packed tight can pass the density criterion:
+    three a fifth of h apart sum to more than 0.9 rho0 in 2D. Such a row is an unknown tied to Dirichlet
+    neighbours only, or nearly, and takes P = b_i / sum_j a_ij from a source that the truncated support
+    makes up: in the dam break at dx = 0.01 m a droplet of three particles (its correction matrix
+    amplifying gradients twentyfold, |det M| just above DET_MIN) solved to 4e20 Pa at t = 0.78 s, and
+    a particle at 0.9009 rho0 in the surge's two-particle tip, 13 particles in its support, to
+    1.2e5 Pa at t = 0.55 s. Each row stops counting at ``min_count``: an interior row reads about half
+    of its pairs."""
+    r2max = 4.0 * h * h
+    dim = x.shape[1]
+    for a in prange(rows.size):
+        i = rows[a]
+        if kind[i] > 1 or out[i]:  # FLUID, TURBID not yet at the surface
+            continue
+        count = 0
+        for k in range(offsets[a], offsets[a + 1]):
+            j = indices[k]
+            r2 = 0.0
+            for d in range(dim):
+                t = x[j, d] - x[i, d]
+                r2 += t * t
+            if r2 < r2max:
+                count += 1
+                if count >= min_count:
+                    break
+        if count < min_count:
+            out[i] = True
+
+
 @njit(parallel=True, cache=True)
 def waterline_walls(x, u, kind, is_fs, g, rows, offsets, indices, h, out):
     """Flag wall particles at or above the local free surface: a free-surface fluid neighbour not higher

@@ -90,6 +90,7 @@ class ISPHStep:
         # density error and density-invariance source are measured from it, or a resting fluid would
         # see a uniform spurious source
         self.lattice_density = lattice_sum(self.dim, d.h_factor)
+        self.min_support = freesurface.min_support(self.dim, d.h_factor)
         self.openbc = None
         if case.geometry.type == "flume":  # closed boxes and periodic channels run no open-boundary code
             from .boundaries.openbc import OpenBoundaries
@@ -405,6 +406,7 @@ class ISPHStep:
         rows, mv = self.rows, self.moving
         fs = freesurface.flags(case.scheme.free_surface, case.scheme.free_surface_threshold, rows,
                                st.rho, st.rho0, wk.divr, st.n)
+        freesurface.sparse_supports(st.x, st.kind, rows, nl.offsets, nl.indices, self.h, self.min_support, fs)
         fs[self.solid] = wk.wet[self.solid] <= 0.0
         if np.any(self.g != 0):
             dom.refresh_array(fs, n)
