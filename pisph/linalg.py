@@ -65,6 +65,7 @@ def auto_pc(n_global: int, dim: int, ranks: int = 1) -> str:
 #: preconditioners whose set-up is a pass over the matrix: reusing them saves nothing
 CHEAP_PCS = ("jacobi", "pbjacobi", "none", "sor", "eisenstat")
 
+
 def rank_problem(pc_type: str, ranks: int) -> str | None:
     """Why the PC ``pc_type`` cannot run on ``ranks`` ranks, or None (checked before a run builds its scene:
     PETSc's own error comes at the first solve)."""
