@@ -3,6 +3,8 @@
 import numpy as np
 from numba import njit, prange
 
+from .kernel import lattice_distances
+
 
 def flags(method: str, threshold: float, rows: np.ndarray, rho: np.ndarray, rho0: np.ndarray,
           divr: np.ndarray, n: int) -> np.ndarray:
@@ -33,9 +35,7 @@ def min_support(dim: int, h_factor: float) -> int:
 def lattice_support(dim: int, h_factor: float) -> int:
     """Particles of a full lattice within the support 2h of one of them, itself included (21 in 2D and
     57 in 3D at h = 1.2 dx)."""
-    r = np.arange(-3, 4)
-    pts = np.stack(np.meshgrid(*([r] * dim), indexing="ij"), axis=-1).reshape(-1, dim)
-    return int(np.count_nonzero(np.linalg.norm(pts, axis=1) < 2.0 * h_factor))
+    return int(np.count_nonzero(lattice_distances(dim) < 2.0 * h_factor))
 
 
 @njit(parallel=True, cache=True)

@@ -59,6 +59,14 @@ def w_and_grad_factor(r, h_inv, wfac, dwfac):
     return w(r, h_inv, wfac), grad_factor(r, h_inv, dwfac)
 
 
+def lattice_distances(dim: int) -> np.ndarray:
+    """Distances, in spacings, from one point of a full lattice to every point within 3 spacings of it
+    along each axis (itself included): the support of h = 1.2 dx and more."""
+    r = np.arange(-3, 4)
+    pts = np.stack(np.meshgrid(*([r] * dim), indexing="ij"), axis=-1).reshape(-1, dim)
+    return np.linalg.norm(pts, axis=1).astype(float)
+
+
 @njit(cache=True)
 def w_array(r, h, dim):
     wfac = (2.0 / 3.0, 10.0 / (7.0 * math.pi), 1.0 / math.pi)[dim - 1] / h**dim

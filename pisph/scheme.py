@@ -12,7 +12,7 @@ import numpy as np
 from . import freesurface, integrate, kinds, neighbours, operators, ppe, shifting, timestep, viscosity
 from .boundaries import walls
 from .diagnostics import SimulationError, check_finite, check_inside, raise_on_any_rank
-from .kernel import factors, w_array
+from .kernel import factors, lattice_distances, w_array
 
 SKIN = 0.25  # the largest Verlet skin in dx (the halo's width allows for it); see ``next_skin``
 #: the smallest skin in dx: a fluid at rest would otherwise rebuild on round-off drift
@@ -570,9 +570,7 @@ def next_skin(moved: float, steps: float) -> float:
 
 def lattice_sum(dim: int, h_factor: float) -> float:
     """sum_j dx^d W_ij over a full lattice, per unit rho0."""
-    r = np.arange(-3, 4)
-    pts = np.stack(np.meshgrid(*([r] * dim), indexing="ij"), axis=-1).reshape(-1, dim)
-    return float(np.sum(w_array(np.linalg.norm(pts, axis=1).astype(float), h_factor, dim)))
+    return float(np.sum(w_array(lattice_distances(dim), h_factor, dim)))
 
 
 def divergence_from_sig(sig, rho0, rho):
