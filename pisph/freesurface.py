@@ -38,36 +38,19 @@ def lattice_support(dim: int, h_factor: float) -> int:
     return int(np.count_nonzero(lattice_distances(dim) < 2.0 * h_factor))
 
 
-@njit(parallel=True, cache=True)
-def sparse_supports(x, kind, rows, offsets, indices, h, min_count, out):
+def sparse_supports(kind, rows, support, min_count, out):
     """Flag the fluid rows with fewer than ``min_count`` particles within 2h, themselves included (a
-    droplet, a thin sheet), as free surface. A few particles packed tight can pass the density criterion:
-    three a fifth of h apart sum to more than 0.9 rho0 in 2D. Such a row is an unknown tied to Dirichlet
-    neighbours only, or nearly, and takes P = b_i / sum_j a_ij from a source that the truncated support
-    makes up: in the dam break at dx = 0.01 m a droplet of three particles (its correction matrix
-    amplifying gradients twentyfold, |det M| just above DET_MIN) solved to 4e20 Pa at t = 0.78 s, and
-    a particle at 0.9009 rho0 in the surge's two-particle tip, 13 particles in its support, to
-    1.2e5 Pa at t = 0.55 s. Each row stops counting at ``min_count``: an interior row reads about half
-    of its pairs."""
-    r2max = 4.0 * h * h
-    dim = x.shape[1]
-    for a in prange(rows.size):
-        i = rows[a]
-        if kind[i] > 1 or out[i]:  # FLUID, TURBID not yet at the surface
-            continue
-        count = 0
-        for k in range(offsets[a], offsets[a + 1]):
-            j = indices[k]
-            r2 = 0.0
-            for d in range(dim):
-                t = x[j, d] - x[i, d]
-                r2 += t * t
-            if r2 < r2max:
-                count += 1
-                if count >= min_count:
-                    break
-        if count < min_count:
-            out[i] = True
+    droplet, a thin sheet), as free surface; ``support`` is that count per particle, which the density
+    pass at r* makes (``operators.density_rate``'s ``support_out``). A few particles packed tight can
+    pass the density criterion: three a fifth of h apart sum to more than 0.9 rho0 in 2D. Such a row is an
+    unknown tied to Dirichlet neighbours only, or nearly, and takes P = b_i / sum_j a_ij from a source that
+    the truncated support makes up: in the dam break at dx = 0.01 m a droplet of three particles (its
+    correction matrix amplifying gradients twentyfold, |det M| just above DET_MIN) solved to 4e20 Pa at
+    t = 0.78 s, and a particle at 0.9009 rho0 in the surge's two-particle tip, 13 particles in its
+    support, to 1.2e5 Pa at t = 0.55 s. A pass over the pairs of its own cost 5-7 ms of a 200 ms step on
+    the 58k tank (one core); the density pass counts them anyway."""
+    water = kind[rows] <= 1  # FLUID, TURBID
+    out[rows[water & (support[rows] < min_count)]] = True
 
 
 @njit(parallel=True, cache=True)

@@ -406,7 +406,7 @@ class ISPHStep:
         rows, mv = self.rows, self.moving
         fs = freesurface.flags(case.scheme.free_surface, case.scheme.free_surface_threshold, rows,
                                st.rho, st.rho0, wk.divr, st.n)
-        freesurface.sparse_supports(st.x, st.kind, rows, nl.offsets, nl.indices, self.h, self.min_support, fs)
+        freesurface.sparse_supports(st.kind, rows, wk.support, self.min_support, fs)
         fs[self.solid] = wk.wet[self.solid] <= 0.0
         if np.any(self.g != 0):
             dom.refresh_array(fs, n)

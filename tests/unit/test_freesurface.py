@@ -4,9 +4,21 @@ from __future__ import annotations
 
 import numpy as np
 
-from pisph import freesurface, neighbours
-from pisph.kernel import w_array
+from pisph import freesurface, neighbours, operators
+from pisph.kernel import factors, w_array
 from pisph.scheme import lattice_sum
+
+
+def support_counts(x, rows, nl, h):
+    """Particles within 2h of each row, itself included, as the density pass at r* counts them for the
+    guard (``operators.density_rate``'s ``support_out``)."""
+    n, dim = x.shape
+    wfac, dwfac = factors(dim, h)
+    ones = np.ones(n)
+    support = np.zeros(n, np.int64)
+    operators.density_rate(x, np.zeros((n, dim)), ones, ones, ones, np.zeros(n, np.int8), rows, nl.offsets,
+                           nl.indices, h, wfac, dwfac, np.zeros(n), np.zeros(n), None, None, support)
+    return support
 
 
 def test_lattice_support_counts_the_full_support():
@@ -26,7 +38,7 @@ def test_the_guard_reaches_no_deeper_than_the_top_layer_of_a_flat_surface():
         everyone = np.arange(len(x))
         nl = neighbours.build(x, everyone, everyone, 2.0 * h)
         fs = np.zeros(len(x), bool)
-        freesurface.sparse_supports(x, np.zeros(len(x), np.int8), everyone, nl.offsets, nl.indices, h,
+        freesurface.sparse_supports(np.zeros(len(x), np.int8), everyone, support_counts(x, everyone, nl, h),
                                     freesurface.min_support(dim, 1.2), fs)
         inner = np.all((x[:, :-1] >= 3) & (x[:, :-1] <= 5), axis=1)  # away from the side faces
         top = x[:, -1]
@@ -54,12 +66,14 @@ def test_a_tight_droplet_is_free_surface_although_it_is_dense_enough():
     least = freesurface.min_support(2, 1.2)
     fs = freesurface.flags("density", 0.9, everyone, rho, rho0, None, n)
     assert not fs[-3:].all(), "the droplet must pass the density criterion for this test to mean anything"
-    freesurface.sparse_supports(x, kind, everyone, nl.offsets, nl.indices, h, least, fs)
+    support = support_counts(x, everyone, nl, h)
+    assert support[-1] == 3 and support[: len(block)].max() == 21
+    freesurface.sparse_supports(kind, everyone, support, least, fs)
     assert fs[-3:].all()
     interior = np.all((block > 3 * dx) & (block < 8 * dx), axis=1)
     assert not fs[: len(block)][interior].any()
     # wall particles are not the guard's business (they are wet or dry by their own rule)
     kind[-3:] = 2
     fs_walls = freesurface.flags("density", 0.9, everyone, rho, rho0, None, n)
-    freesurface.sparse_supports(x, kind, everyone, nl.offsets, nl.indices, h, least, fs_walls)
+    freesurface.sparse_supports(kind, everyone, support, least, fs_walls)
     assert not fs_walls[-3:].any()
