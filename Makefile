@@ -31,7 +31,7 @@ test: setup lint
 	$(HANG) $(MPIRUN) 3 $(MPITEST) -k "hydrostatic_2d or halo or restart or erosion or deposition or scene_start or linalg"
 
 # the runs of many minutes left out of `make test` (the coarse and the laminar cylinder cases on 2 ranks,
-# ~6 min here on 2026-12-25)
+# ~6 min here on 2026-12-25, and the dam break at dx = 0.01 m, ~4 min)
 test-slow: setup
 	$(PY) -m pytest -q -m long tests/physics
 

@@ -570,9 +570,11 @@ SCHEMA: dict[str, SectionSpec] = {
                     default="hydrostatic",
                     choices=("corrector_hydrostatic", "hydrostatic", "zero_gradient")),
             KeySpec("pressure_gradient", "str", "pressure gradient: the difference form, exact for a linear "
-                    "pressure with the correction (default; a resting tank stays at rest), or the symmetric "
-                    "form of eq. (10), which conserves momentum but pushes the free surface",
-                    default="difference", choices=("symmetric", "difference")),
+                    "pressure with the correction (default; a resting tank stays at rest), the symmetric "
+                    "form of eq. (10), which conserves momentum but pushes the free surface, or that form "
+                    "of the pressure above its support's least (symmetric_floor: the same near the surface, "
+                    "blind to the pressure's level below it, which holds a deep column at fine dx)",
+                    default="difference", choices=("symmetric", "difference", "symmetric_floor")),
             KeySpec("surface_damping", "float", "alpha of the free-surface damping: an extra viscosity "
                     "alpha h sqrt(|g| h) on the free-surface particles, fading to zero one support inside; "
                     "0 (the paper) leaves particle-scale surface oscillations undamped, which grow at low "

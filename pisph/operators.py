@@ -397,10 +397,15 @@ def _morris(mass_j, nu_ij, rho_sum, r, r2, h_inv, dwfac, eta2):
 
 @njit(parallel=True, cache=True, fastmath=FASTMATH)
 def pressure_accel(x, p, mass, rho, rho0, lcorr, is_fs, skip, query, offsets, indices, h, dwfac, corrected,
-                   symmetric, out):
+                   symmetric, out, floor=None):
     """-(grad P / rho)_i by the symmetric form of Wang et al. 2018 eq. (10),
     sum_j M_j (P_i/rho_i^2 + P_j/rho_j^2) grad_i W_ij; with ``corrected`` the gradient is the
     antisymmetrised corrected one 0.5 (L_i + L_j) grad_i W_ij (SPEC 3.2), which keeps momentum exact.
+    ``floor`` (symmetric only; per particle, ``pressure_floor``): the symmetric form of the pressure above
+    row i's floor, P - F_i in place of P in both terms. The gradient of a constant is zero, so this is the
+    same gradient to the form's truncation error, whose term 2 (P_i - F_i) sum_j M_j grad W_ij / rho^2
+    then scales with the pressure's variation over a support instead of its absolute value; momentum is no
+    longer exact where F_i != F_j.
     ``symmetric`` false: the difference form (1/rho0_i) sum_j V_j (P_j - P_i) L_i grad_i W_ij, exact for a
     linear pressure; it divides by the reference density, because near the free surface the summation
     density is a truncation artefact (0.8 rho0 on the surface) and not the fluid's inertia.
@@ -419,20 +424,26 @@ def pressure_accel(x, p, mass, rho, rho0, lcorr, is_fs, skip, query, offsets, in
     else:
         w_p /= rho
     three = dim == 3
+    # F_i / rho_j^2 of the floor's pair term: 1 / rho^2 (numba compiles it out without a floor)
+    inv_rho2 = 1.0 / (rho * rho) if floor is not None else np.zeros(1)
     buf, n_tasks = task_buffers(query.size, offsets, 8)
     for task in prange(n_tasks):
         for a in range(task * ROWS_PER_TASK, min((task + 1) * ROWS_PER_TASK, query.size)):
             i = query[a]
+            f_i = floor[i] if floor is not None else 0.0
             _pressure_row(x, p, b_p, w_p, rho0, lcorr, is_fs, i, offsets[a], offsets[a + 1], indices, h_inv,
-                          dwfac, corrected, symmetric, three, buf, task, out)
+                          dwfac, corrected, symmetric, three, buf, task, out, f_i, inv_rho2,
+                          floor is not None)
 
 
 @njit(inline="always", cache=True)
 def _pressure_row(x, p, b_p, w_p, rho0, lcorr, is_fs, i, lo, hi, indices, h_inv, dwfac, corrected, symmetric,
-                  three, buf, task, out):
+                  three, buf, task, out, f_i, inv_rho2, floored):
     """Row i of ``pressure_accel``: its pairs gathered into ``buf[task]``, then summed (``task_buffers``)."""
     dim = 3 if three else 2
     a_i = b_p[i] if symmetric else -p[i]
+    if floored:
+        a_i -= f_i * inv_rho2[i]
     scale = 1.0 if symmetric else 1.0 / rho0[i]
     # s_own = sum_j c_ij r_ij takes L_i after the sum; only the symmetric corrected form needs each
     # neighbour's L_j inside it (s_nbr = sum_j c_ij L_j r_ij)
@@ -447,7 +458,10 @@ def _pressure_row(x, p, b_p, w_p, rho0, lcorr, is_fs, i, lo, hi, indices, h_inv,
         d1 = xi1 - x[j, 1]
         d2 = xi2 - x[j, 2] if three else 0.0
         buf[task, 0, k] = d0 * d0 + d1 * d1 + d2 * d2
-        buf[task, 1, k] = (a_i + b_p[j]) * w_p[j]
+        if floored:
+            buf[task, 1, k] = (a_i + b_p[j] - f_i * inv_rho2[j]) * w_p[j]
+        else:
+            buf[task, 1, k] = (a_i + b_p[j]) * w_p[j]
         buf[task, 2, k] = d0
         buf[task, 3, k] = d1
         buf[task, 4, k] = d2
@@ -483,6 +497,25 @@ def _pressure_row(x, p, b_p, w_p, rho0, lcorr, is_fs, i, lo, hi, indices, h_inv,
         out[i, 1] = -s1
         if dim == 3:
             out[i, 2] = -s2
+
+
+@njit(parallel=True, cache=True)
+def pressure_floor(x, p, skip, query, offsets, indices, h, out):
+    """F_i = max(0, min_j P_j) over the support 2h of each row, itself included, without the neighbours in
+    ``skip``: the reference pressure of the MPS gradient (Koshizuka & Oka 1996), for the floored
+    symmetric form of ``pressure_accel``. Bounded below by zero: a floor that follows a negative pressure
+    into a surface particle's support pushes that particle off its neighbours (the dam break at dx = 0.05 m
+    threw one out over the tank at t = 0.17 s). A free-surface particle's floor is zero (its own P), so the
+    surface and a thin surge keep the symmetric form as it is."""
+    r2max = 4.0 * h * h
+    for a in prange(query.size):
+        i = query[a]
+        m = p[i]
+        for k in range(offsets[a], offsets[a + 1]):
+            j = indices[k]
+            if not skip[j] and p[j] < m and dist2(x, i, j) < r2max:
+                m = p[j]
+        out[i] = max(m, 0.0)
 
 
 @njit(parallel=True, cache=True)

@@ -85,7 +85,8 @@ class ISPHStep:
         self.hydrostatic_neumann = case.scheme.dummy_pressure == "hydrostatic"
         self.shift = case.scheme.shifting != "none"
         self.surface_nu = case.scheme.surface_damping * self.h * np.sqrt(np.linalg.norm(self.g) * self.h)
-        self.symmetric = case.scheme.pressure_gradient == "symmetric"
+        self.symmetric = case.scheme.pressure_gradient in ("symmetric", "symmetric_floor")
+        self.floored = case.scheme.pressure_gradient == "symmetric_floor"
         # the summation density of a full lattice (0.9998 rho0 in 2D, 1.0008 rho0 in 3D, SPEC 1): the
         # density error and density-invariance source are measured from it, or a resting fluid would
         # see a uniform spurious source
@@ -500,8 +501,12 @@ class ISPHStep:
         nl, case = self.nl, self.case
         mv, mv_off = self._moving_rows()
         acc_p = np.zeros((st.n, self.dim))
+        floor = None
+        if self.floored:
+            floor = np.zeros(st.n)
+            operators.pressure_floor(st.x, st.p, self.skip, mv, mv_off, nl.indices, self.h, floor)
         operators.pressure_accel(st.x, st.p, st.mass, st.rho, st.rho0, self.lcorr, fs, self.skip, mv, mv_off,
-                                 nl.indices, self.h, self.dwfac, self.correct, self.symmetric, acc_p)
+                                 nl.indices, self.h, self.dwfac, self.correct, self.symmetric, acc_p, floor)
         # centred: Shao & Lo 2003; else MPS-style, first order
         integrate.correct(st.x, st.u, acc_p, mv, dt, wk.x_n, wk.u_n, case.scheme.position_update == "centred")
         if self.erosion is not None:

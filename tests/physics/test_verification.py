@@ -104,8 +104,9 @@ def koshizuka(tmp_path_factory):
 
 def test_dam_break_front_matches_mps(koshizuka):
     """Koshizuka & Oka's own MPS run solves the same incompressible problem: agree within 7.5 % up to
-    T = 2.5 at the quick resolution (L/20: 6.7 %; 4.5 % at the case's L/33), a margin of the order of the
-    spread between two digitisations of the same curves (~7 %, shared/data/README.md)."""
+    T = 2.5 at the quick resolution (L/20: 6.8 %; 4.7 % at the case's L/33; 6.9 and 4.8 % with the plain
+    symmetric gradient), a margin of the order of the spread between two digitisations of the same curves
+    (~7 %, shared/data/README.md)."""
     T, Z = koshizuka
     _, rel = front_errors(T, Z, read_curve("koshizuka_oka_1996_mps.csv"), 2.5)
     assert np.max(np.abs(rel)) < 0.075, rel
@@ -113,10 +114,10 @@ def test_dam_break_front_matches_mps(koshizuka):
 
 def test_dam_break_front_experiment(koshizuka):
     """The experiment: within 10 % at every data point up to T = 2.5 (the issue's target) at the quick
-    resolution L/20. Measured 7.6 % up to T = 1.6 and 9.4 % up to T = 2.5 (12.7 % at L/33, the test below):
-    the front runs ahead of the experiment for T > 1.9, as Koshizuka & Oka's own MPS run does (the test
-    above: we stay within 7.5 % of it). 10.6 % before the consistent Laplacian became the default and the
-    density relaxation a rate per unit of time (2026-12-24)."""
+    resolution L/20. Measured 9.7 % up to T = 2.5 with the floored gradient (9.4 % with the plain one;
+    12.4 % at L/33, the test below): the front runs ahead of the experiment for T > 1.9, as Koshizuka &
+    Oka's own MPS run does (the test above: we stay within 7.5 % of it). 10.6 % before the consistent
+    Laplacian became the default and the density relaxation a rate per unit of time (2026-12-24)."""
     T, Z = koshizuka
     _, rel = front_errors(T, Z, read_curve("koshizuka_oka_1996_exp.csv"), 2.5)
     assert np.max(np.abs(rel)) < 0.10, rel
@@ -124,9 +125,10 @@ def test_dam_break_front_experiment(koshizuka):
 
 def test_dam_break_at_the_peer_resolution(tmp_path):
     """The case's own dx = 0.03 m (the PySPH comparison's) runs to t = 0.6 s (T = 2.66) and its front stays
-    within 7.5 % of the MPS run (measured 4.5 %) and 15 % of both digitisations of the experiment (12.7 %
-    and 13.6 %). The "neighbours" surface layer of shifting blew this run up at t = 0.41 s while it left that
-    layer unshifted (it runs to 0.6 s since the layer shifts tangentially, 2026-12-21)."""
+    within 7.5 % of the MPS run (measured 4.7 %) and 15 % of both digitisations of the experiment (12.4 %
+    against the first; 12.7 and 13.6 % with the plain symmetric gradient). The "neighbours" surface layer
+    of shifting blew this run up at t = 0.41 s while it left that layer unshifted (it runs to 0.6 s since
+    the layer shifts tangentially, 2026-12-21)."""
     T, Z = surge_front("dam_break_2d", tmp_path, quick=False)
     _, rel = front_errors(T, Z, read_curve("koshizuka_oka_1996_mps.csv"), 2.5)
     assert np.max(np.abs(rel)) < 0.075, rel
@@ -145,6 +147,35 @@ def test_dam_break_rebuilds_its_lists_once_a_step(tmp_path):
     sim = simulation("dam_break_2d", tmp_path)
     rebuilds = sum(sim.stepper.step(sim.state).rebuilds for _ in range(150))
     assert 75 <= rebuilds <= 1.25 * 150, rebuilds
+
+
+def column_pressure_history(tmp_path, form, t_end):
+    """The median fluid pressure of the dam break at dx = 0.01 m (100 spacings across the column, 200 up)
+    at every step, over rho g 2L: the column's level, which a few particles' spike at the surge's tip does
+    not move (the mean jumped by 0.3 rho g 2L for one step at t = 0.25 s)."""
+    sim = simulation("dam_break_2d", tmp_path, "discretisation.dx=0.01", f"time.t_end={t_end}",
+                     f"scheme.pressure_gradient={form!r}", quick=False)
+    st = sim.state
+    scale = sim.case.physics.rho0 * G * 2.0 * sim.scene.info["column_width"]
+    history = []
+    while st.t < t_end - 1e-12:
+        sim.stepper.step(st)
+        history.append(np.median(st.p[fluid(st)]) / scale)
+    return np.array(history)
+
+
+@pytest.mark.long
+def test_fine_dam_break_column_holds_its_pressure(tmp_path):
+    """At dx = 0.01 m the plain symmetric gradient lets the column's lowest pressure mode alternate from one
+    step to the next and grow from t ~ 0.25 s (the bed pressure 2.0e4 / 1.0e4 Pa on alternate steps at
+    0.30 s, +-1e5 Pa by 0.4 s; rho g 2L is 1.96e4); the floored form (the cases' own) holds it. Bound: the
+    median fluid pressure (over a running window of 5 steps, which passes over the one-step spikes both
+    forms show from t ~ 0.24 s) stays in (0, rho g L], the median of a column 2L high at rest, which the
+    collapse only lowers, up to t = 0.45 s (before the impact on the far wall). Measured: 0.04-0.37 floored,
+    -2.8 to 3.6 plain. About 4 minutes here."""
+    history = column_pressure_history(tmp_path, "symmetric_floor", 0.45)
+    level = np.median(np.lib.stride_tricks.sliding_window_view(history, 5), axis=1)
+    assert 0.0 < level.min() and level.max() <= 0.5, (level.min(), level.max())
 
 
 def test_martin_moyce_front(tmp_path):

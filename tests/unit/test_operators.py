@@ -289,9 +289,9 @@ def hydrostatic(c, g=9.81, depth=2.0):
     return RHO0 * g * (depth - c.x[:, -1]), g
 
 
-def paccel(c, p, lcorr, corrected, symmetric=True, mass=None, rho=None, skip=None):
+def paccel(c, p, lcorr, corrected, symmetric=True, mass=None, rho=None, skip=None, floor=None):
     """operators.pressure_accel: ``symmetric`` True is eq. (10)'s symmetric form, False the difference
-    form (1/rho0_i) sum_j V_j (P_j - P_i) grad_i W_ij."""
+    form (1/rho0_i) sum_j V_j (P_j - P_i) grad_i W_ij; ``floor`` the floored symmetric form's F_i."""
     mass = c.mass if mass is None else mass
     rho = c.rho if rho is None else rho
     lcorr = np.zeros((c.n, c.dim, c.dim)) if lcorr is None else lcorr
@@ -299,7 +299,14 @@ def paccel(c, p, lcorr, corrected, symmetric=True, mass=None, rho=None, skip=Non
     out = np.full((c.n, c.dim), np.nan)
     is_fs = np.zeros(c.n, np.bool_)
     operators.pressure_accel(c.x, p, mass, rho, np.full(c.n, RHO0), lcorr, is_fs, skip, *nlargs(c), H,
-                             c.dwfac, corrected, symmetric, out)
+                             c.dwfac, corrected, symmetric, out, floor)
+    return out
+
+
+def pfloor(c, p, skip=None):
+    skip = np.zeros(c.n, np.bool_) if skip is None else skip
+    out = np.full(c.n, np.nan)
+    operators.pressure_floor(c.x, p, skip, *nlargs(c), H, out)
     return out
 
 
@@ -359,6 +366,53 @@ def test_pressure_accel_difference_form_blind_to_pressure_level(dim, corrected):
     s0 = paccel(c, p, lcorr, corrected, symmetric=True)
     s1 = paccel(c, p + 1e5, lcorr, corrected, symmetric=True)
     assert np.abs(s1 - s0)[c.interior].max() > 1.0
+
+
+@pytest.mark.parametrize("dim", DIMS)
+def test_pressure_floor_is_the_least_pressure_of_the_support_not_below_zero(dim):
+    # brute force over the cloud: min_j P_j for |r_ij| < 2h (itself included, skipped ones left out),
+    # clamped at 0; pressures in [-1e3, 1e4] so that both the clamp and a positive floor occur
+    c = cloud(dim, 0.1)
+    rng = np.random.default_rng(31)
+    p = rng.uniform(-1e3, 1e4, c.n)
+    skip = rng.random(c.n) < 0.2
+    got = pfloor(c, p, skip)
+    r = np.linalg.norm(c.x[:, None, :] - c.x[None, :, :], axis=2)
+    inside = (r < 2 * H) & ~skip[None, :]
+    np.fill_diagonal(inside, True)
+    want = np.maximum(np.where(inside, p[None, :], np.inf).min(axis=1), 0.0)
+    np.testing.assert_array_equal(got, want)
+    assert 0 < np.count_nonzero(want == 0.0) < c.n
+
+
+@pytest.mark.parametrize("dim", DIMS)
+@pytest.mark.parametrize("corrected", [False, True])
+def test_floored_symmetric_form_blind_to_pressure_level(dim, corrected):
+    # with every floor above zero, adding 1e5 to every pressure adds 1e5 to every floor, and the floored
+    # form, which reads P - F_i only, changes by round-off (1e5 * 1e-16 a term over ~50 neighbours / (rho dx):
+    # ~1e-11; atol 1e-8); the symmetric form changes by O(1e5 / (rho0 dx) * jitter) >> 1 (the test above)
+    c = cloud(dim, 0.1)
+    p = np.random.default_rng(12).uniform(1e3, 2e3, c.n)
+    lcorr = corr_matrix(c)
+    a0 = paccel(c, p, lcorr, corrected, floor=pfloor(c, p))
+    a1 = paccel(c, p + 1e5, lcorr, corrected, floor=pfloor(c, p + 1e5))
+    np.testing.assert_allclose(a1, a0, rtol=0, atol=1e-8)
+    # and with every floor at zero it is the symmetric form itself
+    np.testing.assert_array_equal(paccel(c, p, lcorr, corrected, floor=np.zeros(c.n)),
+                                  paccel(c, p, lcorr, corrected))
+
+
+@pytest.mark.parametrize("dim", DIMS)
+def test_floored_symmetric_form_hydrostatic_regular(dim):
+    # on the complete regular lattice the floor's term cancels as the symmetric form's 2 p_i term does: the
+    # same g divr/d for a linear p (round-off 1e-9), and g to 1e-3 with the correction matrix (deep rows)
+    c = cloud(dim, 0.0)
+    p, g = hydrostatic(c)
+    acc = paccel(c, p, None, False, floor=pfloor(c, p))
+    np.testing.assert_allclose(acc[c.interior, -1], g * DIVR[dim] / dim, rtol=1e-9)
+    np.testing.assert_allclose(acc[c.interior, :-1], 0.0, atol=1e-10 * g)
+    acc_c = paccel(c, p, corr_matrix(c), True, floor=pfloor(c, p))
+    np.testing.assert_allclose(acc_c[c.deep, -1], g, rtol=1e-3)
 
 
 @pytest.mark.parametrize("dim", DIMS)
