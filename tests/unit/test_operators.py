@@ -353,19 +353,27 @@ def test_pressure_accel_conserves_momentum(dim, corrected):
 
 @pytest.mark.parametrize("dim", DIMS)
 @pytest.mark.parametrize("corrected", [False, True])
-def test_pressure_accel_difference_form_blind_to_pressure_level(dim, corrected):
-    # the difference form only sees P_j - P_i: adding 1e5 to every pressure changes the result by
-    # round-off only (1e5 * 1e-16 per difference, / (rho0 dx), over ~50 neighbours: ~1e-11; atol 1e-8),
+@pytest.mark.parametrize("form", ["difference", "floored"])
+def test_pressure_accel_blind_to_pressure_level(dim, corrected, form):
+    # the difference form only sees P_j - P_i, the floored symmetric form P - F_i (every floor above zero
+    # here, so adding 1e5 to every pressure adds 1e5 to every floor): adding 1e5 to every pressure changes
+    # either by round-off only (1e5 * 1e-16 a term, / (rho0 dx), over ~50 neighbours: ~1e-11; atol 1e-8),
     # on a jittered cloud where the symmetric form changes by O(1e5 / (rho0 dx) * jitter) >> 1
     c = cloud(dim, 0.1)
-    p = np.random.default_rng(12).uniform(0.0, 1e3, c.n)
+    p = np.random.default_rng(12).uniform(1e3, 2e3, c.n)
     lcorr = corr_matrix(c)
-    a0 = paccel(c, p, lcorr, corrected, symmetric=False)
-    a1 = paccel(c, p + 1e5, lcorr, corrected, symmetric=False)
-    np.testing.assert_allclose(a1, a0, rtol=0, atol=1e-8)
+
+    def accel(q):
+        if form == "difference":
+            return paccel(c, q, lcorr, corrected, symmetric=False)
+        return paccel(c, q, lcorr, corrected, floor=pfloor(c, q))
+
+    np.testing.assert_allclose(accel(p + 1e5), accel(p), rtol=0, atol=1e-8)
     s0 = paccel(c, p, lcorr, corrected, symmetric=True)
     s1 = paccel(c, p + 1e5, lcorr, corrected, symmetric=True)
     assert np.abs(s1 - s0)[c.interior].max() > 1.0
+    if form == "floored":  # with every floor at zero it is the symmetric form itself
+        np.testing.assert_array_equal(paccel(c, p, lcorr, corrected, floor=np.zeros(c.n)), s0)
 
 
 @pytest.mark.parametrize("dim", DIMS)
@@ -383,23 +391,6 @@ def test_pressure_floor_is_the_least_pressure_of_the_support_not_below_zero(dim)
     want = np.maximum(np.where(inside, p[None, :], np.inf).min(axis=1), 0.0)
     np.testing.assert_array_equal(got, want)
     assert 0 < np.count_nonzero(want == 0.0) < c.n
-
-
-@pytest.mark.parametrize("dim", DIMS)
-@pytest.mark.parametrize("corrected", [False, True])
-def test_floored_symmetric_form_blind_to_pressure_level(dim, corrected):
-    # with every floor above zero, adding 1e5 to every pressure adds 1e5 to every floor, and the floored
-    # form, which reads P - F_i only, changes by round-off (1e5 * 1e-16 a term over ~50 neighbours / (rho dx):
-    # ~1e-11; atol 1e-8); the symmetric form changes by O(1e5 / (rho0 dx) * jitter) >> 1 (the test above)
-    c = cloud(dim, 0.1)
-    p = np.random.default_rng(12).uniform(1e3, 2e3, c.n)
-    lcorr = corr_matrix(c)
-    a0 = paccel(c, p, lcorr, corrected, floor=pfloor(c, p))
-    a1 = paccel(c, p + 1e5, lcorr, corrected, floor=pfloor(c, p + 1e5))
-    np.testing.assert_allclose(a1, a0, rtol=0, atol=1e-8)
-    # and with every floor at zero it is the symmetric form itself
-    np.testing.assert_array_equal(paccel(c, p, lcorr, corrected, floor=np.zeros(c.n)),
-                                  paccel(c, p, lcorr, corrected))
 
 
 @pytest.mark.parametrize("dim", DIMS)
