@@ -22,51 +22,102 @@ def keep_out(x, u, normal, kind, rows, offsets, indices, dx, erodible, moved):
     bed is a height field), and moves nothing: water in a scour pit sits level with the pit's rim, and
     pushed out along the rim's MLS normals, or vertically where the rings round a pile meet the lattice at
     under a spacing, it was lifted every step until it piled up at 1.5 rho0 against the pile within 70
-    steps."""
+    steps. Where the sediment lies beside row i rather than under it (``_face``: a hole's steep side, the
+    edge of the erodible region), its interface particles are a wall as well, with the face's normal as
+    seen from i, and still columns (as walls alone, the floor at a cliff's foot let water sink into it):
+    nothing else kept water out of the side of a 0.35 m cliff at the erodible region's edge in experiment
+    5, where a TWP squeezed through the three spacings of sediment there into the void under the flume and
+    fell out of the domain."""
     dim = x.shape[1]
     gap = MIN_GAP * dx
     for a in prange(rows.size):
         i = rows[a]
         s0 = s1 = s2 = 0.0  # the shift so far (no array per particle: most rows see no wall)
+        f0 = f1 = f2 = 0.0
+        side = False
+        if erodible:
+            f0, f1, f2, side = _face(x, kind, i, indices, offsets[a], offsets[a + 1], dx)
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
             if kind[j] != 2 and kind[j] != 4:  # WALL, BED
                 continue
-            column = erodible and kind[j] == 4
-            if column:
-                n0, n1, n2 = 0.0, 0.0, 1.0
-                if dim == 2:
-                    n0, n1, n2 = 0.0, 1.0, 0.0
-            else:
-                n0, n1 = normal[j, 0], normal[j, 1]
-                n2 = normal[j, 2] if dim == 3 else 0.0
-            if n0 * n0 + n1 * n1 + n2 * n2 < 0.25:
-                continue
-            d0, d1, d2 = offset(x, i, j)
-            d0 += s0
-            d1 += s1
-            d2 += s2
-            dn = d0 * n0 + d1 * n1 + d2 * n2
-            if dn >= gap or dn < (-0.5 if column else -2.0) * dx:  # beside a higher column is not in it
-                continue
-            t0, t1, t2 = d0 - dn * n0, d1 - dn * n1, d2 - dn * n2
-            if t0 * t0 + t1 * t1 + t2 * t2 > 0.64 * dx * dx:  # 0.8 dx: a square lattice (0.71 dx), seams
-                continue
-            if not column:
-                s0 += (gap - dn) * n0
-                s1 += (gap - dn) * n1
-                s2 += (gap - dn) * n2
-            un = u[i, 0] * n0 + u[i, 1] * n1 + (u[i, 2] * n2 if dim == 3 else 0.0)
-            if un < 0.0:
-                u[i, 0] -= un * n0
-                u[i, 1] -= un * n1
-                if dim == 3:
-                    u[i, 2] -= un * n2
+            bed = erodible and kind[j] == 4
+            for mode in range(2 if bed and side else 1):  # a bed particle: its column, then the face
+                column = bed and mode == 0
+                if column:
+                    n0, n1, n2 = 0.0, 0.0, 1.0
+                    if dim == 2:
+                        n0, n1, n2 = 0.0, 1.0, 0.0
+                elif bed:
+                    n0, n1, n2 = f0, f1, f2
+                else:
+                    n0, n1 = normal[j, 0], normal[j, 1]
+                    n2 = normal[j, 2] if dim == 3 else 0.0
+                if n0 * n0 + n1 * n1 + n2 * n2 < 0.25:
+                    continue
+                d0, d1, d2 = offset(x, i, j)
+                d0 += s0
+                d1 += s1
+                d2 += s2
+                dn = d0 * n0 + d1 * n1 + d2 * n2
+                # beside a higher column is not in it, nor is the far side of a trench behind a face
+                if dn >= gap or dn < (-0.5 if bed else -2.0) * dx:
+                    continue
+                t0, t1, t2 = d0 - dn * n0, d1 - dn * n1, d2 - dn * n2
+                if t0 * t0 + t1 * t1 + t2 * t2 > 0.64 * dx * dx:  # 0.8 dx: a square lattice (0.71 dx), seams
+                    continue
+                if not column:
+                    s0 += (gap - dn) * n0
+                    s1 += (gap - dn) * n1
+                    s2 += (gap - dn) * n2
+                un = u[i, 0] * n0 + u[i, 1] * n1 + (u[i, 2] * n2 if dim == 3 else 0.0)
+                if un < 0.0:
+                    u[i, 0] -= un * n0
+                    u[i, 1] -= un * n1
+                    if dim == 3:
+                        u[i, 2] -= un * n2
         x[i, 0] += s0
         x[i, 1] += s1
         if dim == 3:
             x[i, 2] += s2
         moved[i] = np.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+
+
+#: the sediment is beside a row, not under it, where the direction away from it leans more than 60 degrees
+#: from the vertical (the repose angle is 30-40 degrees: only a cliff the bed model cannot relax is steeper)
+FACE_NZ = 0.5
+#: and where it is one-sided: the direction's length over the sum of the weights (0 in a slot between two
+#: faces, 1 with every sediment particle on one side)
+FACE_CLARITY = 0.3
+
+
+@njit(inline="always", cache=True)
+def _face(x, kind, i, indices, lo, hi, dx):
+    """Unit direction away from the sediment (BED, BED_DUMMY) within 1.5 dx of row i, weighted by
+    1.5 dx - r, and whether it is a side face (``FACE_NZ``, ``FACE_CLARITY``). Scalars: the guard's rows
+    are many, the faces few."""
+    dim = x.shape[1]
+    reach = 1.5 * dx
+    g0 = g1 = g2 = 0.0
+    wsum = 0.0
+    for k in range(lo, hi):
+        j = indices[k]
+        if kind[j] != 4 and kind[j] != 5:  # BED, BED_DUMMY
+            continue
+        d0, d1, d2 = offset(x, i, j)
+        r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        if r >= reach or r == 0.0:
+            continue
+        wt = (reach - r) / r
+        g0 += wt * d0
+        g1 += wt * d1
+        g2 += wt * d2
+        wsum += wt * r
+    glen = np.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+    if wsum == 0.0 or glen < FACE_CLARITY * wsum:
+        return 0.0, 0.0, 0.0, False
+    up = g2 if dim == 3 else g1
+    return g0 / glen, g1 / glen, g2 / glen, up < FACE_NZ * glen
 
 
 @njit(cache=True)

@@ -179,3 +179,73 @@ def test_smoothed_depth_map():
     sm = smoothed(d)
     np.testing.assert_allclose(sm[1:, 1:-1], 0.2)  # the edges of the bed see 6 of 9 cells: kept
     assert np.all(np.isnan(sm[0])) and np.isnan(sm[1, 0]) and np.isnan(sm[-1, -1])  # corners: 4 of 9
+
+
+def _hole_beside_a_cliff(dx):
+    """A 3D sediment block: a cliff face at x = 0 (interface particles, two dummy layers behind it) five
+    spacings high over the floor of a hole at z = -5 dx (interface, its dummies under it), x > 0."""
+    ax = np.arange(-3, 4) * dx
+    face = [(0.0, y, z) for y in ax for z in np.arange(-5, 1) * dx]
+    behind = [(-k * dx, y, z) for k in (1, 2) for y in ax for z in np.arange(-7, 1) * dx]
+    floor = [(x, y, -5 * dx) for x in np.arange(1, 6) * dx for y in ax]
+    under = [(x, y, -k * dx) for k in (6, 7) for x in np.arange(0, 6) * dx for y in ax]
+    solid = np.array(face + floor + behind + under)
+    kind = np.array([4] * (len(face) + len(floor)) + [5] * (len(behind) + len(under)), np.int8)
+    return solid, kind
+
+
+def test_guard_keeps_water_out_of_a_cliff_face_and_only_stops_it_falling_into_the_floor():
+    """Beside a steep side of the sediment the interface is a wall: a TWP driven into the cliff at 1 m/s
+    ends MIN_GAP dx off it with no velocity into it (experiment 5 lost a TWP through the side of a hole at
+    the erodible region's edge). Over the hole's flat floor the bed stays a height field: a particle
+    sinking into it keeps its place and only loses the downward velocity, at the cliff's foot too; one
+    moving along the face, clear of it, is left alone."""
+    from pisph.boundaries.walls import MIN_GAP, keep_out
+
+    dx = 0.05
+    solid, solid_kind = _hole_beside_a_cliff(dx)
+    water = np.array([[0.2 * dx, 0.0, -2.5 * dx],   # squeezed into the cliff
+                      [3.0 * dx, 0.0, -4.7 * dx],   # sinking into the floor
+                      [0.8 * dx, 0.0, -2.0 * dx],   # running down the face, clear of it
+                      [0.6 * dx, 0.0, -4.6 * dx]])  # sinking into the floor at the cliff's foot
+    x = np.vstack([water, solid])
+    kind = np.concatenate([np.full(4, 1, np.int8), solid_kind])
+    u = np.zeros_like(x)
+    u[:4] = [[-1.0, 0.2, 0.0], [0.1, 0.0, -0.3], [0.0, 0.0, -0.5], [0.0, 0.0, -0.3]]
+    normal = np.zeros_like(x)
+    normal[4:, 2] = 1.0  # the MLS normals a cliff gets: vertical (an ill-posed height fit)
+    rows = np.arange(4)
+    nl = build(x, rows, np.arange(x.shape[0]), 2.65 * dx)
+    moved = np.zeros(x.shape[0])
+    x0, u0 = x.copy(), u.copy()
+    keep_out(x, u, normal, kind, rows, nl.offsets, nl.indices, dx, True, moved)
+    assert x[0, 0] == pytest.approx(MIN_GAP * dx) and np.allclose(x[0, 1:], x0[0, 1:])
+    assert u[0, 0] == 0.0 and u[0, 1] == 0.2
+    assert np.array_equal(x[1], x0[1]) and u[1, 2] == 0.0 and u[1, 0] == 0.1
+    assert np.array_equal(x[2], x0[2]) and np.array_equal(u[2], u0[2])
+    assert np.array_equal(x[3], x0[3]) and u[3, 2] == 0.0
+
+
+def test_guard_in_a_trench_is_pushed_off_the_near_face_only():
+    """A TWP 0.3 dx off one side of a trench two spacings wide: the face it is at pushes it to MIN_GAP dx;
+    the far side's interface, behind it along that face's normal, does not throw it across (guarding
+    against every bed particle within 2 dx along the normal, as walls are, moved particles by 2-3 dx a
+    step and blew experiment 5's erosion up)."""
+    from pisph.boundaries.walls import MIN_GAP, keep_out
+
+    dx = 0.05
+    ax = np.arange(-3, 4) * dx
+    zs = np.arange(-5, 1) * dx
+    face = [(fx, y, z) for fx in (0.0, 2 * dx) for y in ax for z in zs]
+    floor = [(dx, y, -5 * dx) for y in ax]
+    behind = [(fx, y, z) for fx in (-dx, -2 * dx, 3 * dx, 4 * dx) for y in ax for z in zs]
+    x = np.array([(0.3 * dx, 0.0, -2.5 * dx)] + face + floor + behind)
+    kind = np.array([1] + [4] * (len(face) + len(floor)) + [5] * len(behind), np.int8)
+    u = np.zeros_like(x)
+    u[0] = [0.1, 0.0, 0.0]
+    normal = np.zeros_like(x)
+    normal[1:, 2] = 1.0
+    nl = build(x, np.arange(1), np.arange(x.shape[0]), 2.65 * dx)
+    moved = np.zeros(x.shape[0])
+    keep_out(x, u, normal, kind, np.arange(1), nl.offsets, nl.indices, dx, True, moved)
+    assert x[0, 0] == pytest.approx(MIN_GAP * dx) and u[0, 0] == 0.1
