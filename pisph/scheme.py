@@ -513,7 +513,8 @@ class ISPHStep:
             self.erosion.settling_drift(st, dt)
         moved = np.zeros(st.n)
         erodible = self.erosion is not None
-        walls.keep_out(st.x, st.u, st.normal, st.kind, *self.wall_rows, self.dx, erodible, moved)
+        walls.keep_out(st.x, st.u, st.normal, st.kind, *self.wall_rows, self.dx, erodible, moved,
+                       walls.margin_of(self.erosion, self.dx))
         self.kept_out += int(np.count_nonzero(moved[mv] > 0))  # a run that needs it often is under-resolved
         if self.shift:
             self.domain.refresh(st, ("x", "u"))

@@ -12,7 +12,7 @@ MIN_GAP = 0.5
 
 
 @njit(parallel=True, cache=True)
-def keep_out(x, u, normal, kind, rows, offsets, indices, dx, erodible, moved):
+def keep_out(x, u, normal, kind, rows, offsets, indices, dx, erodible, moved, margin):
     """For each row i, every wall/bed neighbour j whose footprint (0.8 dx about j, across its
     normal n_j) covers i and with (x_i - x_j).n_j < MIN_GAP dx pushes i back out to MIN_GAP dx along n_j
     and removes the velocity into the wall. The pressure keeps the fluid out in a resolved flow; this
@@ -22,60 +22,58 @@ def keep_out(x, u, normal, kind, rows, offsets, indices, dx, erodible, moved):
     bed is a height field), and moves nothing: water in a scour pit sits level with the pit's rim, and
     pushed out along the rim's MLS normals, or vertically where the rings round a pile meet the lattice at
     under a spacing, it was lifted every step until it piled up at 1.5 rho0 against the pile within 70
-    steps. Where the sediment lies beside row i rather than under it (``_face``: a hole's steep side, the
-    edge of the erodible region), its interface particles are a wall as well, with the face's normal as
-    seen from i, and still columns (as walls alone, the floor at a cliff's foot let water sink into it):
-    nothing else kept water out of the side of a 0.35 m cliff at the erodible region's edge in experiment
-    5, where a TWP squeezed through the three spacings of sediment there into the void under the flume and
-    fell out of the domain."""
+    steps. What does get into the sediment, where it stands beside the water rather than under it, is
+    pushed back out of a sphere of ``DUMMY_EXCLUSION`` dx round every bed dummy and of ``MARGIN_EXCLUSION``
+    dx round every interface particle of the margin's side (``margin``: the axis (x, y), the erodible
+    radius beyond which the bed never erodes, and the height under which its particles stand in a hole's
+    side: a cliff once a hole reaches the edge), and loses its velocity towards each. Water in a resolved
+    flow never comes that close (a bed particle with water within 1.5 dx is interface, and the interface
+    is a spacing in front of its first dummies), and neither lattice of spheres leaves a gap. In
+    experiment 5 a TWP squeezed through the margin's three spacings into the void under the flume and
+    fell out of the domain; with the dummies' spheres alone, one that got in turned the dummies round it
+    into interface (water within 1.5 dx) and burrowed through; guards that took the face's plane at the
+    TWP (a colour gradient, its interface neighbours' covariance) missed a jagged face."""
     dim = x.shape[1]
     gap = MIN_GAP * dx
     for a in prange(rows.size):
         i = rows[a]
         s0 = s1 = s2 = 0.0  # the shift so far (no array per particle: most rows see no wall)
-        f0 = f1 = f2 = 0.0
-        side = False
         if erodible:
-            f0, f1, f2, side = _face(x, kind, i, indices, offsets[a], offsets[a + 1], dx)
+            s0, s1, s2 = _out_of_the_sediment(x, u, kind, i, indices, offsets[a], offsets[a + 1], dx, margin)
         for k in range(offsets[a], offsets[a + 1]):
             j = indices[k]
             if kind[j] != 2 and kind[j] != 4:  # WALL, BED
                 continue
-            bed = erodible and kind[j] == 4
-            for mode in range(2 if bed and side else 1):  # a bed particle: its column, then the face
-                column = bed and mode == 0
-                if column:
-                    n0, n1, n2 = 0.0, 0.0, 1.0
-                    if dim == 2:
-                        n0, n1, n2 = 0.0, 1.0, 0.0
-                elif bed:
-                    n0, n1, n2 = f0, f1, f2
-                else:
-                    n0, n1 = normal[j, 0], normal[j, 1]
-                    n2 = normal[j, 2] if dim == 3 else 0.0
-                if n0 * n0 + n1 * n1 + n2 * n2 < 0.25:
-                    continue
-                d0, d1, d2 = offset(x, i, j)
-                d0 += s0
-                d1 += s1
-                d2 += s2
-                dn = d0 * n0 + d1 * n1 + d2 * n2
-                # beside a higher column is not in it, nor is the far side of a trench behind a face
-                if dn >= gap or dn < (-0.5 if bed else -2.0) * dx:
-                    continue
-                t0, t1, t2 = d0 - dn * n0, d1 - dn * n1, d2 - dn * n2
-                if t0 * t0 + t1 * t1 + t2 * t2 > 0.64 * dx * dx:  # 0.8 dx: a square lattice (0.71 dx), seams
-                    continue
-                if not column:
-                    s0 += (gap - dn) * n0
-                    s1 += (gap - dn) * n1
-                    s2 += (gap - dn) * n2
-                un = u[i, 0] * n0 + u[i, 1] * n1 + (u[i, 2] * n2 if dim == 3 else 0.0)
-                if un < 0.0:
-                    u[i, 0] -= un * n0
-                    u[i, 1] -= un * n1
-                    if dim == 3:
-                        u[i, 2] -= un * n2
+            column = erodible and kind[j] == 4
+            if column:
+                n0, n1, n2 = 0.0, 0.0, 1.0
+                if dim == 2:
+                    n0, n1, n2 = 0.0, 1.0, 0.0
+            else:
+                n0, n1 = normal[j, 0], normal[j, 1]
+                n2 = normal[j, 2] if dim == 3 else 0.0
+            if n0 * n0 + n1 * n1 + n2 * n2 < 0.25:
+                continue
+            d0, d1, d2 = offset(x, i, j)
+            d0 += s0
+            d1 += s1
+            d2 += s2
+            dn = d0 * n0 + d1 * n1 + d2 * n2
+            if dn >= gap or dn < (-0.5 if column else -2.0) * dx:  # beside a higher column is not in it
+                continue
+            t0, t1, t2 = d0 - dn * n0, d1 - dn * n1, d2 - dn * n2
+            if t0 * t0 + t1 * t1 + t2 * t2 > 0.64 * dx * dx:  # 0.8 dx: a square lattice (0.71 dx), seams
+                continue
+            if not column:
+                s0 += (gap - dn) * n0
+                s1 += (gap - dn) * n1
+                s2 += (gap - dn) * n2
+            un = u[i, 0] * n0 + u[i, 1] * n1 + (u[i, 2] * n2 if dim == 3 else 0.0)
+            if un < 0.0:
+                u[i, 0] -= un * n0
+                u[i, 1] -= un * n1
+                if dim == 3:
+                    u[i, 2] -= un * n2
         x[i, 0] += s0
         x[i, 1] += s1
         if dim == 3:
@@ -83,50 +81,71 @@ def keep_out(x, u, normal, kind, rows, offsets, indices, dx, erodible, moved):
         moved[i] = np.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
 
 
-#: the sediment is beside a row, not under it, where the direction away from it leans more than 60 degrees
-#: from the vertical (the repose angle is 30-40 degrees: only a cliff the bed model cannot relax is steeper)
-FACE_NZ = 0.5
-#: and where it is one-sided: the direction's length over the sum of the weights (0 in a slot between two
-#: faces, 1 with every sediment particle on one side)
-FACE_CLARITY = 0.3
+#: the radius, in dx, of the sphere round a bed dummy that water may not enter: past the half-diagonal of
+#: the dummy lattice (0.71 dx) and of its half-spacing slab (0.87 dx), short of where a water particle half
+#: a spacing off the interface sits (1.5 dx from the dummy under it)
+DUMMY_EXCLUSION = 0.9
+#: and round an interface particle in the side of the margin: past the half-diagonal of its lattice
+MARGIN_EXCLUSION = 0.75
 
 
-@njit(inline="always", cache=True)
-def _face(x, kind, i, indices, lo, hi, dx):
-    """Unit direction away from the sediment (BED, BED_DUMMY) within 1.5 dx of row i, weighted by
-    1.5 dx - r, and whether it is a side face (``FACE_NZ``, ``FACE_CLARITY``). Scalars: the guard's rows
-    are many, the faces few."""
+@njit(cache=True)
+def _out_of_the_sediment(x, u, kind, i, indices, lo, hi, dx, margin):
+    """The shift that takes row i out of the sphere round each bed dummy (``DUMMY_EXCLUSION``) and each
+    interface particle in the margin's side (``MARGIN_EXCLUSION``; ``keep_out``) in its list, one after the
+    other, each from where the ones before left it, removing its velocity towards each one it was in.
+    Not inlined: an inlined helper given arrays aliases them in the caller."""
     dim = x.shape[1]
-    reach = 1.5 * dx
-    g0 = g1 = g2 = 0.0
-    wsum = 0.0
+    s0 = s1 = s2 = 0.0
     for k in range(lo, hi):
         j = indices[k]
-        if kind[j] != 4 and kind[j] != 5:  # BED, BED_DUMMY
+        if kind[j] == 5:  # BED_DUMMY
+            reach = DUMMY_EXCLUSION * dx
+        elif kind[j] == 4 and x[j, dim - 1] < margin[3]:  # BED, under the bed's surface
+            r2 = (x[j, 0] - margin[0]) ** 2 + ((x[j, 1] - margin[1]) ** 2 if dim == 3 else 0.0)
+            if r2 < margin[2] * margin[2]:
+                continue
+            reach = MARGIN_EXCLUSION * dx
+        else:
             continue
         d0, d1, d2 = offset(x, i, j)
+        d0 += s0
+        d1 += s1
+        d2 += s2
         r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         if r >= reach or r == 0.0:
             continue
-        wt = (reach - r) / r
-        g0 += wt * d0
-        g1 += wt * d1
-        g2 += wt * d2
-        wsum += wt * r
-    glen = np.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-    if wsum == 0.0 or glen < FACE_CLARITY * wsum:
-        return 0.0, 0.0, 0.0, False
-    up = g2 if dim == 3 else g1
-    return g0 / glen, g1 / glen, g2 / glen, up < FACE_NZ * glen
+        n0, n1, n2 = d0 / r, d1 / r, d2 / r
+        s0 += (reach - r) * n0
+        s1 += (reach - r) * n1
+        s2 += (reach - r) * n2
+        un = u[i, 0] * n0 + u[i, 1] * n1 + (u[i, 2] * n2 if dim == 3 else 0.0)
+        if un < 0.0:
+            u[i, 0] -= un * n0
+            u[i, 1] -= un * n1
+            if dim == 3:
+                u[i, 2] -= un * n2
+    return s0, s1, s2
+
+
+def margin_of(erosion, dx: float) -> np.ndarray:
+    """``keep_out``'s ``margin``: the erodible region's axis and radius, and half a spacing under the bed's
+    surface (z = 0); nothing (an infinite radius) without an erodible bed."""
+    if erosion is None:
+        return np.array([0.0, 0.0, np.inf, 0.0])
+    axis = np.zeros(2)
+    axis[: erosion.axis.size] = erosion.axis
+    return np.array([axis[0], axis[1], erosion.radius, -0.5 * dx])
 
 
 @njit(cache=True)
 def _touching(kind, offsets, indices, n_rows):
-    """Rows whose list holds a wall or bed particle."""
+    """Rows whose list holds a wall, bed or bed dummy particle."""
     out = np.zeros(n_rows, np.bool_)
     for a in range(n_rows):
         for k in range(offsets[a], offsets[a + 1]):
-            if kind[indices[k]] == 2 or kind[indices[k]] == 4:  # WALL, BED
+            kj = kind[indices[k]]
+            if kj == 2 or kj == 4 or kj == 5:  # WALL, BED, BED_DUMMY
                 out[a] = True
                 break
     return out
@@ -143,10 +162,10 @@ def _gather_rows(offsets, indices, pick, sub_offsets):
 
 
 def wall_rows(kind, rows, offsets, indices):
-    """The rows (and their lists, as a CSR of their own) that ``keep_out`` can act on: those with a wall
-    or bed particle in their neighbour list. Built with the list, it holds until the next build (the walls
-    stay put, and the list's radius is wider than the guard's reach), and spares the interior's rows: 4 of
-    6 ms on the 58k tank."""
+    """The rows (and their lists, as a CSR of their own) that ``keep_out`` can act on: those with a wall,
+    bed or bed dummy particle in their neighbour list. Built with the list, it holds until the next build
+    (the walls stay put, and the list's radius is wider than the guard's reach), and spares the interior's
+    rows: 4 of 6 ms on the 58k tank."""
     pick = np.flatnonzero(_touching(kind, offsets, indices, rows.size))
     sub_offsets = np.zeros(pick.size + 1, np.int64)
     np.cumsum(offsets[pick + 1] - offsets[pick], out=sub_offsets[1:])

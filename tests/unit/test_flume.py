@@ -225,7 +225,7 @@ def test_no_penetration_guard_pushes_out_and_stops_the_inflow():
     indices = np.array([3, 4, 5] * 3)
     moved = np.zeros(6)
     x0, u0 = x.copy(), u.copy()
-    keep_out(x, u, normal, kind, rows, offsets, indices, dx, False, moved)
+    keep_out(x, u, normal, kind, rows, offsets, indices, dx, False, moved, np.array([0.0, 0.0, np.inf, 0.0]))
     assert x[0, 1] == pytest.approx(MIN_GAP * dx) and x[0, 0] == x0[0, 0]
     assert u[0, 1] == 0.0 and u[0, 0] == 0.3  # only the part into the wall goes
     assert np.array_equal(x[1:3], x0[1:3]) and np.array_equal(u[1:3], u0[1:3])

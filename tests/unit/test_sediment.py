@@ -194,58 +194,85 @@ def _hole_beside_a_cliff(dx):
     return solid, kind
 
 
-def test_guard_keeps_water_out_of_a_cliff_face_and_only_stops_it_falling_into_the_floor():
-    """Beside a steep side of the sediment the interface is a wall: a TWP driven into the cliff at 1 m/s
-    ends MIN_GAP dx off it with no velocity into it (experiment 5 lost a TWP through the side of a hole at
-    the erodible region's edge). Over the hole's flat floor the bed stays a height field: a particle
-    sinking into it keeps its place and only loses the downward velocity, at the cliff's foot too; one
-    moving along the face, clear of it, is left alone."""
-    from pisph.boundaries.walls import MIN_GAP, keep_out
+#: keep_out's ``margin`` for _hole_beside_a_cliff: the cliff (x <= 0) as the side of a never-eroding
+#: margin round an axis ten spacings off, the hole's floor inside the erodible radius; or no margin
+def _margin(dx, cliff_is_margin):
+    return np.array([10 * dx, 0.0, 9.9 * dx if cliff_is_margin else np.inf, -0.5 * dx])
 
+
+def _guard_one(x_water, u_water, solid, solid_kind, dx, margin):
+    from pisph.boundaries.walls import keep_out
+
+    x = np.vstack([x_water, solid])
+    kind = np.concatenate([np.full(len(x_water), 1, np.int8), solid_kind])
+    u = np.zeros_like(x)
+    u[: len(x_water)] = u_water
+    normal = np.zeros_like(x)
+    normal[len(x_water):, 2] = 1.0  # the MLS normals a cliff gets: vertical (an ill-posed height fit)
+    rows = np.arange(len(x_water))
+    nl = build(x, rows, np.arange(x.shape[0]), 2.65 * dx)
+    keep_out(x, u, normal, kind, rows, nl.offsets, nl.indices, dx, True, np.zeros(x.shape[0]), margin)
+    return x[rows], u[rows]
+
+
+def _drive_into_the_cliff(y, z, dx, margin, steps=30):
+    """A TWP driven at 1 m/s, 0.1 dx a step, into the cliff of _hole_beside_a_cliff, the guard after every
+    step; the pressure left out, so that the guard alone holds it. Its deepest x, and where it ends."""
+    solid, solid_kind = _hole_beside_a_cliff(dx)
+    x = np.array([[0.6 * dx, y * dx, z * dx]])
+    u = np.array([[-1.0, 0.0, 0.0]])
+    deepest = x[0, 0]
+    for _ in range(steps):
+        x = x + 0.1 * dx * u
+        x, u = _guard_one(x, u, solid, solid_kind, dx, margin)
+        deepest = min(deepest, x[0, 0])
+    return deepest, x[0], u[0], solid, solid_kind
+
+
+CLIFF_SPOTS = [(0.0, -2.0), (0.5, -2.5), (0.3, -3.2), (0.5, -2.9), (0.1, -3.6)]
+
+
+@pytest.mark.parametrize("y, z", CLIFF_SPOTS)
+def test_guard_keeps_a_jet_out_of_the_margins_side(y, z):
+    """The side of the margin that never erodes, once a hole reaches it, is a wall: a TWP driven into it
+    anywhere against the lattice never reaches the plane of its interface particles, ends outside every
+    one's sphere, and stops moving into it (experiment 5 lost TWPs through the margin's three spacings
+    into the void under the flume: the guard only stopped falls into a column)."""
+    from pisph.boundaries.walls import MARGIN_EXCLUSION
+
+    dx = 0.05
+    deepest, x, u, solid, kind = _drive_into_the_cliff(y, z, dx, _margin(dx, True))
+    assert deepest > 0.0
+    assert np.min(np.linalg.norm(solid[kind == 4] - x, axis=1)) >= MARGIN_EXCLUSION * dx * (1 - 1e-9)
+    assert u[0] > -0.05
+
+
+@pytest.mark.parametrize("y, z", CLIFF_SPOTS)
+def test_guard_keeps_a_jet_out_of_the_dummies_of_a_cliff_inside_the_erodible_region(y, z):
+    """Inside the erodible region a cliff's dummies are the wall: the TWP gets no further than halfway
+    to their layer and ends outside every dummy's sphere."""
+    from pisph.boundaries.walls import DUMMY_EXCLUSION
+
+    dx = 0.05
+    deepest, x, u, solid, kind = _drive_into_the_cliff(y, z, dx, _margin(dx, False))
+    assert deepest > -0.5 * dx
+    assert np.min(np.linalg.norm(solid[kind == 5] - x, axis=1)) >= DUMMY_EXCLUSION * dx * (1 - 1e-9)
+    assert u[0] > -0.05
+
+
+@pytest.mark.parametrize("cliff_is_margin", [False, True])
+def test_guard_only_stops_water_falling_into_the_floor_beside_a_cliff(cliff_is_margin):
+    """Over the hole's flat floor the bed stays a height field: a particle sinking into it keeps its place
+    and only loses the downward velocity, at the cliff's foot too; one running down the face, clear of
+    it, is left alone."""
     dx = 0.05
     solid, solid_kind = _hole_beside_a_cliff(dx)
-    water = np.array([[0.2 * dx, 0.0, -2.5 * dx],   # squeezed into the cliff
-                      [3.0 * dx, 0.0, -4.7 * dx],   # sinking into the floor
-                      [0.8 * dx, 0.0, -2.0 * dx],   # running down the face, clear of it
-                      [0.6 * dx, 0.0, -4.6 * dx]])  # sinking into the floor at the cliff's foot
-    x = np.vstack([water, solid])
-    kind = np.concatenate([np.full(4, 1, np.int8), solid_kind])
-    u = np.zeros_like(x)
-    u[:4] = [[-1.0, 0.2, 0.0], [0.1, 0.0, -0.3], [0.0, 0.0, -0.5], [0.0, 0.0, -0.3]]
-    normal = np.zeros_like(x)
-    normal[4:, 2] = 1.0  # the MLS normals a cliff gets: vertical (an ill-posed height fit)
-    rows = np.arange(4)
-    nl = build(x, rows, np.arange(x.shape[0]), 2.65 * dx)
-    moved = np.zeros(x.shape[0])
-    x0, u0 = x.copy(), u.copy()
-    keep_out(x, u, normal, kind, rows, nl.offsets, nl.indices, dx, True, moved)
-    assert x[0, 0] == pytest.approx(MIN_GAP * dx) and np.allclose(x[0, 1:], x0[0, 1:])
-    assert u[0, 0] == 0.0 and u[0, 1] == 0.2
-    assert np.array_equal(x[1], x0[1]) and u[1, 2] == 0.0 and u[1, 0] == 0.1
-    assert np.array_equal(x[2], x0[2]) and np.array_equal(u[2], u0[2])
-    assert np.array_equal(x[3], x0[3]) and u[3, 2] == 0.0
-
-
-def test_guard_in_a_trench_is_pushed_off_the_near_face_only():
-    """A TWP 0.3 dx off one side of a trench two spacings wide: the face it is at pushes it to MIN_GAP dx;
-    the far side's interface, behind it along that face's normal, does not throw it across (guarding
-    against every bed particle within 2 dx along the normal, as walls are, moved particles by 2-3 dx a
-    step and blew experiment 5's erosion up)."""
-    from pisph.boundaries.walls import MIN_GAP, keep_out
-
-    dx = 0.05
-    ax = np.arange(-3, 4) * dx
-    zs = np.arange(-5, 1) * dx
-    face = [(fx, y, z) for fx in (0.0, 2 * dx) for y in ax for z in zs]
-    floor = [(dx, y, -5 * dx) for y in ax]
-    behind = [(fx, y, z) for fx in (-dx, -2 * dx, 3 * dx, 4 * dx) for y in ax for z in zs]
-    x = np.array([(0.3 * dx, 0.0, -2.5 * dx)] + face + floor + behind)
-    kind = np.array([1] + [4] * (len(face) + len(floor)) + [5] * len(behind), np.int8)
-    u = np.zeros_like(x)
-    u[0] = [0.1, 0.0, 0.0]
-    normal = np.zeros_like(x)
-    normal[1:, 2] = 1.0
-    nl = build(x, np.arange(1), np.arange(x.shape[0]), 2.65 * dx)
-    moved = np.zeros(x.shape[0])
-    keep_out(x, u, normal, kind, np.arange(1), nl.offsets, nl.indices, dx, True, moved)
-    assert x[0, 0] == pytest.approx(MIN_GAP * dx) and u[0, 0] == 0.1
+    water = np.array([[3.0 * dx, 0.0, -4.7 * dx],   # sinking into the floor
+                      [0.9 * dx, 0.0, -2.0 * dx],   # running down the face, clear of it
+                      [0.8 * dx, 0.0, -4.6 * dx]])  # sinking into the floor at the cliff's foot
+    u0 = np.array([[0.1, 0.0, -0.3], [0.0, 0.0, -0.5], [0.0, 0.0, -0.3]])
+    x, u = _guard_one(water, u0, solid, solid_kind, dx, _margin(dx, cliff_is_margin))
+    assert np.array_equal(x, water)
+    assert u[0, 2] == 0.0 and u[0, 0] == 0.1
+    assert np.array_equal(u[1], u0[1])
+    assert u[2, 2] == 0.0
