@@ -68,17 +68,24 @@ def keep_out(x, u, normal, kind, rows, offsets, indices, dx, erodible, moved, ma
                 s0 += (gap - dn) * n0
                 s1 += (gap - dn) * n1
                 s2 += (gap - dn) * n2
-            un = u[i, 0] * n0 + u[i, 1] * n1 + (u[i, 2] * n2 if dim == 3 else 0.0)
-            if un < 0.0:
-                u[i, 0] -= un * n0
-                u[i, 1] -= un * n1
-                if dim == 3:
-                    u[i, 2] -= un * n2
+            _stop_into(u, i, n0, n1, n2)
         x[i, 0] += s0
         x[i, 1] += s1
         if dim == 3:
             x[i, 2] += s2
         moved[i] = np.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+
+
+@njit(cache=True)
+def _stop_into(u, i, n0, n1, n2):
+    """Row i loses its velocity into a surface whose outward normal is n, if it moves into it. Not inlined:
+    an inlined helper given arrays aliases them in the caller."""
+    un = u[i, 0] * n0 + u[i, 1] * n1 + (u[i, 2] * n2 if u.shape[1] == 3 else 0.0)
+    if un < 0.0:
+        u[i, 0] -= un * n0
+        u[i, 1] -= un * n1
+        if u.shape[1] == 3:
+            u[i, 2] -= un * n2
 
 
 #: the radius, in dx, of the sphere round a bed dummy that water may not enter: past the half-diagonal of
@@ -119,12 +126,7 @@ def _out_of_the_sediment(x, u, kind, i, indices, lo, hi, dx, margin):
         s0 += (reach - r) * n0
         s1 += (reach - r) * n1
         s2 += (reach - r) * n2
-        un = u[i, 0] * n0 + u[i, 1] * n1 + (u[i, 2] * n2 if dim == 3 else 0.0)
-        if un < 0.0:
-            u[i, 0] -= un * n0
-            u[i, 1] -= un * n1
-            if dim == 3:
-                u[i, 2] -= un * n2
+        _stop_into(u, i, n0, n1, n2)
     return s0, s1, s2
 
 
