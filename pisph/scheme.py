@@ -102,6 +102,7 @@ class ISPHStep:
             from .sediment.erosion import Erosion
 
             self.erosion = Erosion(case, domain)
+        self.margin = walls.margin_of(self.erosion, self.dx)  # the wall guard's never-eroding margin
         # The skin adapts (``next_skin``) except in flumes: there the open boundaries' exchange waits for
         # the skin to be used up, so the skin sets when inlet particles turn fluid. The coarse cylinder's
         # stagnation C_p came out 1.51 with the adaptive skin against 1.41-1.43 with the fixed one (three
@@ -513,8 +514,7 @@ class ISPHStep:
             self.erosion.settling_drift(st, dt)
         moved = np.zeros(st.n)
         erodible = self.erosion is not None
-        walls.keep_out(st.x, st.u, st.normal, st.kind, *self.wall_rows, self.dx, erodible, moved,
-                       walls.margin_of(self.erosion, self.dx))
+        walls.keep_out(st.x, st.u, st.normal, st.kind, *self.wall_rows, self.dx, erodible, moved, self.margin)
         self.kept_out += int(np.count_nonzero(moved[mv] > 0))  # a run that needs it often is under-resolved
         if self.shift:
             self.domain.refresh(st, ("x", "u"))
